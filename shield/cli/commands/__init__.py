@@ -1,0 +1,1 @@
+"""One module per `rovshield` subcommand (see shield.cli)."""
