@@ -21,7 +21,7 @@ __all__ = ["main", "build_parser"]
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="rovshield",
-        description="Reachability-verified safety shield for a BlueROV2 docking under a TD3 policy.",
+        description="Reachability-verified safety shield for a BlueROV2 docking (TD3 policy).",
     )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):

@@ -1,0 +1,1 @@
+"""The benchmark suite: one `bench_<area>.py` per part, results in `benchmarks/results/`."""
