@@ -1,0 +1,128 @@
+"""The driver node: approved commands in (rov/<v>/shield/command), MAVLink out, telemetry back.
+
+`rovshield node driver --config configs/driver.toml`. It subscribes to the approved-command
+key only (the bus ACL lets only the shield put there), feeds each Command with its own stamp
+to the driver's dead-man gate, and publishes Telemetry on driver/telemetry at
+`node.telemetry_rate_hz` (default 10 Hz) and its Health at 1 Hz (bus.node). Stale, missing or
+bad commands become neutral MANUAL_CONTROL (drivers/command_gate.py); health says "warn"
+while the vehicle link is down.
+
+Optional [node] table of the config file:
+    telemetry_rate_hz = 10.0
+    mode = "MANUAL"          # set once the vehicle is first heard ("" = leave it)
+    arm_on_start = false     # arm once the vehicle is first heard (retried every 2 s until
+                             # acknowledged; never re-armed automatically after a disarm)
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Any
+
+from bus import keys
+from bus.messages import Command, Telemetry
+from bus.node import NodeConfig, run_node
+from drivers.mavlink_driver import DriverError, load_driver_settings, make_driver
+from drivers.telemetry import TelemetrySnapshot, mode_number
+
+__all__ = ["main", "telemetry_message"]
+
+_LOG = logging.getLogger("rovshield.driver.node")
+_DEFAULT_TELEMETRY_HZ = 10.0
+
+
+def telemetry_message(
+    snapshot: TelemetrySnapshot, stats: dict[str, Any], now: float, seq: int
+) -> Telemetry:
+    """The bus Telemetry for the driver's current view (pure: tests call it directly)."""
+    heartbeat, attitude, position = snapshot.heartbeat, snapshot.attitude, snapshot.local_position
+    pose = None
+    if position is not None and attitude is not None:
+        pose = (position.x, position.y, position.z, attitude.yaw)
+    sent_values = stats.get("last_sent_command")
+    sent = None
+    if sent_values is not None:
+        sent = Command.from_values(sent_values, stamp=now, seq=seq, source="driver")
+    age = stats.get("last_command_age_s")
+    return Telemetry(
+        stamp=now,
+        seq=seq,
+        connected=bool(stats.get("link_up", False)),
+        armed=bool(heartbeat.armed) if heartbeat is not None else False,
+        mode=heartbeat.mode if heartbeat is not None else "UNKNOWN",
+        roll=attitude.roll if attitude is not None else None,
+        pitch=attitude.pitch if attitude is not None else None,
+        yaw=attitude.yaw if attitude is not None else None,
+        depth_m=snapshot.depth.depth_m if snapshot.depth is not None else None,
+        pose=pose,
+        battery_v=snapshot.system_status.voltage_v if snapshot.system_status else None,
+        sent=sent,
+        command_age_s=float(age) if age is not None and age >= 0 else None,
+        heartbeat_age_s=now - heartbeat.stamp if heartbeat is not None else None,
+        deadman=bool(stats.get("deadman_neutral", True)),
+    )
+
+
+def _start_vehicle(driver: Any, mode: str, arm: bool) -> bool:
+    """Set the mode and arm as configured; True when done (False: try again later)."""
+    try:
+        if mode:
+            driver.set_mode(mode)
+        if arm:
+            driver.arm()
+    except DriverError as err:
+        _LOG.warning("vehicle start failed, retrying: %s", err)
+        return False
+    _LOG.info("vehicle started (mode %s, armed %s)", mode or "unchanged", arm)
+    return True
+
+
+def main(config: NodeConfig) -> int:
+    """Run the driver node until SIGTERM/SIGINT."""
+    from bus.config import ConfigError
+
+    try:
+        settings = load_driver_settings(config.config_path or None)
+        node_table = config.settings.get("node", {}) if config.settings else {}
+        rate = float(node_table.get("telemetry_rate_hz", _DEFAULT_TELEMETRY_HZ))
+        if not 0.5 <= rate <= 50.0:
+            raise ValueError(f"key 'node.telemetry_rate_hz': {rate} is outside [0.5, 50]")
+        mode = node_table.get("mode", "")
+        if mode:
+            mode_number(mode)
+        arm_on_start = node_table.get("arm_on_start", False)
+        if not isinstance(arm_on_start, bool):
+            raise ValueError(
+                f"key 'node.arm_on_start': must be true or false, got {arm_on_start!r}"
+            )
+    except (ValueError, TypeError) as err:  # shield.plant's ConfigError is a ValueError
+        raise ConfigError(f"{config.config_path or 'configs/driver.toml'}: {err}") from err
+    with run_node(config) as node, make_driver(settings) as driver:
+
+        def on_command(received: Any) -> None:
+            command: Command = received.message
+            reason = driver.submit_command(*command.as_tuple(), stamp=command.stamp)
+            if reason is not None:
+                node.metrics["commands_rejected"] = float(driver.stats()["commands_rejected"])
+
+        node.subscriber(keys.SHIELD_COMMAND, Command, on_command)
+        telemetry = node.publisher(keys.DRIVER_TELEMETRY, Telemetry)
+        period = 1.0 / rate
+        start_pending = bool(mode) or arm_on_start
+        next_start_try = 0.0
+        while node.sleep(period):
+            node.tick()
+            if start_pending and driver.link_up and time.monotonic() >= next_start_try:
+                next_start_try = time.monotonic() + 2.0
+                start_pending = not _start_vehicle(driver, mode, arm_on_start)
+            stats = driver.stats()
+            now = time.monotonic()
+            telemetry.put(telemetry_message(driver.telemetry(), stats, now, telemetry.next_seq()))
+            for name in ("manual_control_sent", "manual_control_neutral", "link_losses"):
+                node.metrics[name] = float(stats.get(name, 0) or 0)
+            if not stats.get("link_up"):
+                node.set_status("warn", f"no vehicle link on {settings.connection}")
+            else:
+                node.set_status("ok", str(stats.get("last_neutral_reason") or ""))
+    return 0

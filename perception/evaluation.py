@@ -1,0 +1,186 @@
+"""Perception evaluated against the synthetic camera along simulated docking approaches.
+
+`docking_trajectories` drives the BlueROV2 model (shield.plant.simulate) with a noisy
+proportional approach controller from random starts 1.2-2.5 m in front of the opening;
+`evaluate` renders every control instant, runs the pipeline and compares the estimate with
+the truth: position / yaw errors and the empirical coverage of the observation interval
+(per state and joint, over the frames whose estimate is valid).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from perception.config import PerceptionSettings, SyntheticEffects
+
+__all__ = ["EvaluationReport", "docking_trajectories", "evaluate", "random_start_states"]
+
+STATE_NAMES = ("x", "y", "z", "psi", "u", "v", "w", "r")
+NEAR_X_M = -1.0
+DOCKED_X_M = 0.55  # body centre when docked: back wall 0.86 - half body length - margin
+
+
+def random_start_states(n: int, rng: np.random.Generator) -> np.ndarray:
+    """Starts (n, 8): 1.2-2.5 m in front of the opening, off-centre, yawed, slowly drifting."""
+    states = np.zeros((n, 8))
+    states[:, 0] = -rng.uniform(1.2, 2.5, n) - 0.2285  # body centre; nose 1.2-2.5 m out
+    states[:, 1] = rng.uniform(-0.3, 0.3, n)
+    states[:, 2] = rng.uniform(-0.2, 0.2, n)
+    states[:, 3] = rng.uniform(-0.35, 0.35, n)
+    states[:, 4:7] = rng.uniform(-0.05, 0.05, (n, 3))
+    states[:, 7] = rng.uniform(-0.05, 0.05, n)
+    return states
+
+
+def docking_trajectories(
+    n_runs: int, steps: int, rng: np.random.Generator, dt: float
+) -> np.ndarray:
+    """States (n_runs, steps + 1, 8) at the control instants of noisy approach runs."""
+    from shield.plant import load_vehicle
+
+    simulate = _plant_simulate()
+    gains = rng.uniform(0.6, 1.4, (n_runs, 1))
+    wobble = rng.uniform(0.0, 0.3, (n_runs, 1))
+    phase = rng.uniform(0.0, 2.0 * math.pi, (n_runs, 4))
+    counter = {"k": 0}
+
+    def approach(states: np.ndarray) -> np.ndarray:
+        t = counter["k"] * dt
+        counter["k"] += 1
+        x, y, z, psi, u, v, w, r = states.T
+        c, s = np.cos(psi), np.sin(psi)
+        ex, ey = DOCKED_X_M - x, -y
+        # The position error in the body frame: e_b = R_z(psi)^T e_c
+        ebx, eby = c * ex + s * ey, -s * ex + c * ey
+        g = gains[:, 0]
+        command = np.stack(
+            [
+                g * (0.35 * ebx - 1.2 * u),
+                g * (1.2 * eby - 1.5 * v),
+                g * (1.5 * -z - 1.5 * w),
+                g * (-1.5 * psi - 0.8 * r),
+            ],
+            axis=1,
+        )
+        command += wobble * np.sin(0.7 * t + phase)
+        return np.clip(command, -1.0, 1.0)
+
+    result = simulate(random_start_states(n_runs, rng), approach, steps, load_vehicle(), dt)
+    return result.states
+
+
+def _plant_simulate():
+    """PLANT's batched RK4 `simulate` (contract section 5), from its module."""
+    import importlib
+
+    for module in ("shield.plant.simulate", "shield.plant.rollout"):
+        try:
+            return importlib.import_module(module).simulate
+        except (ImportError, AttributeError):
+            continue
+    raise ImportError("shield.plant's simulate() is not available")
+
+
+@dataclass
+class EvaluationReport:
+    frames: int = 0
+    detected: int = 0
+    valid: int = 0
+    position_errors: list[float] = field(default_factory=list)
+    yaw_errors: list[float] = field(default_factory=list)
+    measurement_position_errors: list[float] = field(default_factory=list)
+    contained: list[np.ndarray] = field(default_factory=list)
+    widths: list[np.ndarray] = field(default_factory=list)
+    truth_x: list[float] = field(default_factory=list)
+    target: float = 0.0
+
+    def as_json(self) -> dict:
+        inside = np.array(self.contained) if self.contained else np.zeros((0, 8), dtype=bool)
+        per_state = {
+            name: (float(inside[:, i].mean()) if len(inside) else None)
+            for i, name in enumerate(STATE_NAMES)
+        }
+        widths = np.array(self.widths) if self.widths else np.zeros((0, 8))
+        near = np.array(self.truth_x) >= NEAR_X_M
+        return {
+            "frames": self.frames,
+            "detected": self.detected,
+            "valid": self.valid,
+            "position_error_median_m": _median(self.position_errors),
+            "yaw_error_median_deg": _median(np.degrees(self.yaw_errors)),
+            "position_error_p99_m": _quantile(self.position_errors, 0.99),
+            "measurement_position_error_median_m": _median(self.measurement_position_errors),
+            "coverage": {
+                "target": self.target,
+                "joint": float(inside.all(axis=1).mean()) if len(inside) else None,
+                "per_state": per_state,
+            },
+            "interval_width_median": _medians(widths),
+            "interval_width_median_near": _medians(widths[near] if len(widths) else widths),
+            "interval_width_median_far": _medians(widths[~near] if len(widths) else widths),
+            "near_means": f"x >= {NEAR_X_M} m (nose within ~0.8 m of the opening)",
+        }
+
+
+def _medians(widths: np.ndarray) -> dict:
+    return {
+        name: (float(np.median(widths[:, i])) if len(widths) else None)
+        for i, name in enumerate(STATE_NAMES)
+    }
+
+
+def _median(values) -> float | None:
+    return float(np.median(values)) if len(values) else None
+
+
+def _quantile(values, q: float) -> float | None:
+    return float(np.quantile(values, q)) if len(values) else None
+
+
+def evaluate(
+    settings: PerceptionSettings,
+    effects: SyntheticEffects,
+    frames: int,
+    seed: int,
+    steps_per_run: int = 100,
+) -> EvaluationReport:
+    """Render `frames` frames along docking runs and score the pipeline against the truth."""
+    from perception.pipeline import Perception
+    from sim_stub.camera import render
+
+    rng = np.random.default_rng(seed)
+    dt = 1.0 / settings.camera.fps
+    n_runs = max(1, math.ceil(frames / steps_per_run))
+    trajectories = docking_trajectories(n_runs, steps_per_run - 1, rng, dt)
+    report = EvaluationReport(target=settings.interval.coverage)
+    for run in range(n_runs):
+        perception = Perception(settings)
+        for k in range(steps_per_run):
+            if report.frames >= frames:
+                return report
+            truth_state = trajectories[run, k]
+            image, _ = render(truth_state, settings.camera, settings.marker, rng, effects)
+            result = perception.process(image, k * dt)
+            report.frames += 1
+            if result.measurement is not None:
+                report.detected += 1
+                report.measurement_position_errors.append(
+                    float(np.linalg.norm(result.measurement.pose[:3] - truth_state[:3]))
+                )
+            estimate = result.estimate
+            if not estimate.valid:
+                continue
+            report.valid += 1
+            report.position_errors.append(
+                float(np.linalg.norm(estimate.mean[:3] - truth_state[:3]))
+            )
+            report.yaw_errors.append(
+                abs(math.remainder(estimate.mean[3] - truth_state[3], 2 * math.pi))
+            )
+            report.contained.append(estimate.contains(truth_state))
+            report.widths.append(estimate.upper - estimate.lower)
+            report.truth_x.append(float(truth_state[0]))
+    return report

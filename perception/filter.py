@@ -1,0 +1,141 @@
+"""Kalman filter (filterpy) over the vehicle's pose and its cage-frame rates.
+
+Filter state, shape (8,): s = (x, y, z, psi, x', y', z', psi') in the cage frame C. (The
+docking state's body velocities u, v, w, r are derived from it in perception.interval.)
+Process model: constant velocity, piecewise-constant white acceleration per axis,
+    s_k+1 = F s_k + G a,  F = [[I, dt I], [0, I]],  a ~ N(0, diag(sigma_a^2)),
+sigma_a = process_accel_fraction * (the vehicle's max acceleration per axis).
+Measurement: z = (x, y, z, psi) = H s + n, H = [I 0], n ~ N(0, R(range, viewing angle)).
+Innovations are gated by a chi-square test (4 dof); a run of gated detections restarts the
+filter from the newest measurement (the old estimate was wrong, not the new ones).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from perception.config import FilterSettings
+
+__all__ = ["DockingKalman", "FilterSnapshot", "transition", "process_noise", "wrap_angle"]
+
+N_FILTER = 8
+N_MEAS = 4
+
+
+def wrap_angle(angle: float) -> float:
+    """Angle wrapped to [-pi, pi)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def transition(dt: float) -> np.ndarray:
+    """F(dt), shape (8, 8): constant velocity."""
+    f = np.eye(N_FILTER)
+    f[:N_MEAS, N_MEAS:] = dt * np.eye(N_MEAS)
+    return f
+
+
+def process_noise(dt: float, accel_std: np.ndarray) -> np.ndarray:
+    """Q(dt), shape (8, 8), for piecewise-constant white acceleration of std accel_std (4,).
+
+    Per axis: Q = sigma^2 [[dt^4/4, dt^3/2], [dt^3/2, dt^2]].
+    """
+    q = np.zeros((N_FILTER, N_FILTER))
+    var = np.asarray(accel_std, dtype=np.float64) ** 2
+    idx = np.arange(N_MEAS)
+    q[idx, idx] = var * dt**4 / 4.0
+    q[idx, idx + N_MEAS] = var * dt**3 / 2.0
+    q[idx + N_MEAS, idx] = var * dt**3 / 2.0
+    q[idx + N_MEAS, idx + N_MEAS] = var * dt**2
+    return q
+
+
+@dataclass(frozen=True)
+class FilterSnapshot:
+    """The posterior after the last accepted measurement: mean (8,), covariance (8, 8), its
+    time [s] (monotonic), and the number of measurements fused since (re)initialisation."""
+
+    mean: np.ndarray
+    covariance: np.ndarray
+    stamp: float
+    updates: int
+
+
+class DockingKalman:
+    """filterpy.kalman.KalmanFilter with the docking process model, gating and restart."""
+
+    def __init__(self, settings: FilterSettings) -> None:
+        from filterpy.kalman import KalmanFilter
+        from scipy.stats import chi2
+
+        self.settings = settings
+        self._kf = KalmanFilter(dim_x=N_FILTER, dim_z=N_MEAS)
+        self._kf.H = np.hstack([np.eye(N_MEAS), np.zeros((N_MEAS, N_MEAS))])
+        self._accel_std = settings.process_accel_fraction * np.array(
+            [*settings.max_accel_m_s2, settings.max_yaw_accel_rad_s2]
+        )
+        self._gate = float(chi2.ppf(settings.gate_probability, N_MEAS))
+        self._rejections = 0
+        self.snapshot: FilterSnapshot | None = None
+
+    @property
+    def initialised(self) -> bool:
+        return self.snapshot is not None
+
+    def reset(self) -> None:
+        """Forget the estimate (the next measurement initialises the filter)."""
+        self.snapshot = None
+        self._rejections = 0
+
+    def _initialise(self, z: np.ndarray, r: np.ndarray, stamp: float) -> None:
+        s = self.settings
+        # Unknown rates: uniform over +-max, variance max^2 / 3.
+        rate_var = np.array([s.max_speed_m_s] * 3 + [s.max_yaw_rate_rad_s]) ** 2 / 3.0
+        self._kf.x = np.concatenate([z, np.zeros(N_MEAS)]).reshape(N_FILTER, 1)
+        self._kf.P = np.diag(np.concatenate([np.diag(r), rate_var]))
+        self._rejections = 0
+        self.snapshot = FilterSnapshot(self._kf.x.ravel().copy(), self._kf.P.copy(), stamp, 1)
+
+    def update(self, z: np.ndarray, sigma: np.ndarray, stamp: float) -> str | None:
+        """Fuse measurement z (4,) with std sigma (4,) taken at `stamp` [s].
+
+        Returns None when fused (or used to initialise), else the reason it was gated out.
+        """
+        z = np.asarray(z, dtype=np.float64).reshape(N_MEAS).copy()
+        r = np.diag(np.asarray(sigma, dtype=np.float64) ** 2)
+        if self.snapshot is None:
+            self._initialise(z, r, stamp)
+            return None
+        dt = stamp - self.snapshot.stamp
+        if not dt >= 0.0:
+            return f"measurement time {stamp} is before the last update {self.snapshot.stamp}"
+        kf = self._kf
+        kf.x = self.snapshot.mean.reshape(N_FILTER, 1).copy()
+        kf.P = self.snapshot.covariance.copy()
+        kf.F = transition(dt)
+        kf.Q = process_noise(dt, self._accel_std)
+        # x = F x ;  P = F P F' + Q
+        kf.predict()
+        # Yaw innovation on the circle: bring z_psi within pi of the prediction.
+        z[3] = kf.x[3, 0] + wrap_angle(z[3] - kf.x[3, 0])
+        innovation = z - (kf.H @ kf.x).ravel()
+        # S = H P H' + R ;  d^2 = y' S^-1 y
+        s_matrix = kf.H @ kf.P @ kf.H.T + r
+        distance2 = float(innovation @ np.linalg.solve(s_matrix, innovation))
+        if distance2 > self._gate:
+            self._rejections += 1
+            if self._rejections >= self.settings.reinit_after_rejections:
+                self._initialise(z, r, stamp)
+                return None
+            return f"innovation gated: d^2 = {distance2:.1f} > {self._gate:.1f}"
+        self._rejections = 0
+        kf.update(z.reshape(N_MEAS, 1), R=r)
+        kf.x[3, 0] = wrap_angle(kf.x[3, 0])
+        # Joseph form keeps P symmetric positive definite; symmetrise the rounding residue.
+        covariance = 0.5 * (kf.P + kf.P.T)
+        self.snapshot = FilterSnapshot(
+            kf.x.ravel().copy(), covariance, stamp, self.snapshot.updates + 1
+        )
+        return None

@@ -1,0 +1,93 @@
+"""Frame -> estimate, pure of I/O: validation, detection, pose, Kalman filter, interval.
+
+`Perception(settings).process(image, stamp)` returns a `FrameResult` with the published
+`Estimate` and what happened to the frame (rejection reason, measurement). A bad frame or a
+backwards time stamp gives an invalid estimate with the reason; the filter itself is left as
+it was, so the next good frame carries on.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from perception.config import PerceptionSettings
+from perception.detection import MarkerDetector
+from perception.filter import DockingKalman
+from perception.frames import frame_to_gray
+from perception.interval import Estimate, invalid_estimate, observation_interval
+from perception.pose import PoseMeasurement, estimate_pose
+
+__all__ = ["FrameResult", "Perception"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """estimate: what to publish; frame_ok: the frame passed validation; detected: the
+    marker was found; measurement: the accepted pose (None when none); note: why a frame,
+    detection or measurement was dropped ("" when all went through)."""
+
+    estimate: Estimate
+    frame_ok: bool
+    detected: bool
+    measurement: PoseMeasurement | None
+    note: str
+
+
+class Perception:
+    """Stateful pipeline (the filter carries over frames); not thread-safe."""
+
+    def __init__(self, settings: PerceptionSettings) -> None:
+        self.settings = settings
+        self.detector = MarkerDetector(settings.marker)
+        self.filter = DockingKalman(settings.filter)
+        self._last_stamp = -math.inf
+
+    def estimate_at(self, stamp: float) -> Estimate:
+        """The current estimate carried to `stamp` [s] without a new frame."""
+        s = self.settings
+        return observation_interval(self.filter.snapshot, stamp, s.filter, s.interval)
+
+    def process(self, image: Any, stamp: float) -> FrameResult:
+        """Run one frame taken at monotonic time `stamp` [s]."""
+        if not (isinstance(stamp, int | float) and math.isfinite(stamp)):
+            return self.reject(f"frame time stamp {stamp!r} is not a finite number", None)
+        if stamp < self._last_stamp:
+            return self.reject(
+                f"frame time {stamp} is before the previous {self._last_stamp}", None
+            )
+        gray, reason = frame_to_gray(image, self.settings.camera)
+        if gray is None:
+            return self.reject(reason, float(stamp))
+        self._last_stamp = float(stamp)
+        return self.process_gray(gray, float(stamp))
+
+    def process_gray(self, gray: np.ndarray, stamp: float) -> FrameResult:
+        """Run a validated grayscale frame (see perception.frames)."""
+        s = self.settings
+        detection = self.detector.detect(gray)
+        if detection is None:
+            return FrameResult(self.estimate_at(stamp), True, False, None, "marker not found")
+        measurement = estimate_pose(detection, s.camera, s.marker, s.detection)
+        if isinstance(measurement, str):
+            return FrameResult(self.estimate_at(stamp), True, True, None, measurement)
+        sigma = s.noise.sigma(measurement.range_m, measurement.view_angle_rad)
+        gated = self.filter.update(measurement.pose, sigma, stamp)
+        if gated is not None:
+            return FrameResult(self.estimate_at(stamp), True, True, None, gated)
+        return FrameResult(self.estimate_at(stamp), True, True, measurement, "")
+
+    def reject(self, reason: str, stamp: float | None) -> FrameResult:
+        """Invalid estimate for a bad frame: the carried-forward box, but flagged unusable."""
+        log.warning("bad frame rejected: %s", reason)
+        if stamp is None or self.filter.snapshot is None or stamp < self.filter.snapshot.stamp:
+            estimate = invalid_estimate(f"bad frame: {reason}")
+        else:
+            estimate = replace(self.estimate_at(stamp), valid=False, reason=f"bad frame: {reason}")
+        return FrameResult(estimate, False, False, None, reason)

@@ -1,0 +1,55 @@
+"""The shield node: the only publisher of the approved-command key (ACL-enforced).
+
+Every control period it takes the latest state estimate and proposal, runs the pure decision
+(shield.runtime.decision.Shield.decide), and publishes the command it sends and the decision
+(with reach boxes and compute time). Its own settings file is configs/shield.toml.
+"""
+
+from __future__ import annotations
+
+import time
+
+from bus import keys
+from bus.messages import Command, ShieldDecision, StateEstimate
+from bus.node import NodeConfig, run_node
+
+__all__ = ["main"]
+
+
+def main(config: NodeConfig) -> int:
+    """Run the shield until SIGTERM/SIGINT."""
+    import torch
+
+    from shield.runtime.decision import DecisionInput, Shield
+    from shield.runtime.settings import load_shield_settings
+
+    torch.set_num_threads(1)
+    settings = load_shield_settings(config.settings.get("shield_config"))
+    shield = Shield(settings)
+    with run_node(config) as node:
+        estimates = node.subscriber(keys.PERCEPTION_ESTIMATE, StateEstimate)
+        proposals = node.subscriber(keys.POLICY_PROPOSAL, Command)
+        commands = node.publisher(keys.SHIELD_COMMAND, Command)
+        decisions = node.publisher(keys.SHIELD_DECISION, ShieldDecision)
+        next_tick = time.monotonic()
+        while node.running:
+            node.tick()
+            estimate, proposal = estimates.latest(), proposals.latest()
+            decision = shield.decide(
+                DecisionInput(
+                    estimate=estimate.message if estimate else None,
+                    proposal=proposal.message if proposal else None,
+                    now=time.monotonic(),
+                )
+            )
+            commands.put(decision.sent)
+            decisions.put(decision)
+            if decision.fallback == "neutral_unverified" and decision.verdict != "fail_closed":
+                node.set_status("alarm", decision.reason)
+            else:
+                node.set_status("ok" if decision.verdict == "approve" else "warn", decision.reason)
+            node.metrics["compute_ms"] = decision.compute_ms
+            next_tick += settings.control_period_s
+            if not node.sleep(max(0.0, next_tick - time.monotonic())):
+                break
+    return 0

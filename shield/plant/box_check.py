@@ -1,0 +1,215 @@
+"""Sound collision test for boxes of states (reach boxes): "safe", "unsafe" or "unknown".
+
+For a box lo <= state <= hi (8 components; only x, y, z, psi matter):
+  "safe"    no state in the box puts the body box in contact with any wall;
+  "unsafe"  every state in the box does;
+  "unknown" neither could be shown.
+
+Safe, per wall: one of the separating-axis conditions of the exact test holds for EVERY state
+of the box, shown with interval arithmetic over the box (C's x, y and z axes: the body's
+bounding intervals; the body's own x and y axes: interval projections over the yaw range).
+The yaw interval is split into `psi_splits` pieces (each piece must be safe), which tightens
+the |cos|, |sin| bounds.
+Unsafe, per yaw piece: some wall for which no separating axis exists for ANY state (the
+largest |projection of the centre offset| is at most the smallest sum of half projections on
+all five axes); or: a disk of radius min(a, b) - delta about the box centre (delta = the half
+diagonal of the box's (x, y) extent) lies inside the body's footprint for every state of the
+box; if it, with the z interval common to all states, overlaps a wall, every state collides.
+
+Rounding: every bound is widened by ROUNDING_PAD (1e-9 m, or 1e-12 for sin/cos): the handful
+of float64 operations here on values of order 1 err by < 1e-15, so the padded bounds are
+outward. Verdicts are conservative, never optimistic.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from shield.plant.geometry import CageGeometry, _walls
+
+__all__ = ["box_may_collide", "box_collision_verdicts", "CageCollisionCheck", "VERDICTS"]
+
+ROUNDING_PAD = 1e-9
+_TRIG_PAD = 1e-12
+SAFE, UNKNOWN, UNSAFE = 0, 1, 2
+VERDICTS = ("safe", "unknown", "unsafe")
+
+
+def _cos_range(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Outward range of cos over [a, b] (elementwise)."""
+    ca, cb = np.cos(a), np.cos(b)
+    lo = np.minimum(ca, cb)
+    hi = np.maximum(ca, cb)
+    two_pi = 2.0 * math.pi
+    # an extremum inside: cos = 1 at 2 pi k, cos = -1 at pi + 2 pi k (tested with slack)
+    has_max = np.floor(b / two_pi + 1e-12) >= np.ceil(a / two_pi - 1e-12)
+    has_min = np.floor((b - math.pi) / two_pi + 1e-12) >= np.ceil((a - math.pi) / two_pi - 1e-12)
+    hi = np.where(has_max, 1.0, hi + _TRIG_PAD)
+    lo = np.where(has_min, -1.0, lo - _TRIG_PAD)
+    return np.maximum(lo, -1.0), np.minimum(hi, 1.0)
+
+
+def _abs_range(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Range of |t| for t in [lo, hi]."""
+    straddles = (lo <= 0.0) & (hi >= 0.0)
+    low = np.where(straddles, 0.0, np.minimum(np.abs(lo), np.abs(hi)))
+    return low, np.maximum(np.abs(lo), np.abs(hi))
+
+
+def _mul(alo, ahi, blo, bhi):
+    """Interval product [alo, ahi] * [blo, bhi]."""
+    p = np.stack([alo * blo, alo * bhi, ahi * blo, ahi * bhi])
+    return p.min(axis=0), p.max(axis=0)
+
+
+def _min_abs(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Lower bound of |t| over [lo, hi]."""
+    return _abs_range(lo, hi)[0]
+
+
+def _max_abs(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Upper bound of |t| over [lo, hi]."""
+    return np.maximum(np.abs(lo), np.abs(hi))
+
+
+def _psi_piece(lo: np.ndarray, hi: np.ndarray, plo, phi, cage: CageGeometry):
+    """For boxes with psi in [plo, phi]: (separated, touching), both bool (B, n_walls).
+
+    separated: some axis separates the wall from the body for EVERY state (safe w.r.t. it);
+    touching: NO axis separates for ANY state, so every state touches that wall.
+    Per axis: separated <=> |d . n| > h (body + wall half projections); so
+    min |d . n| > max h proves separation along n, and max |d . n| <= min h proves none.
+    """
+    a, b, c = cage.body_half_extents
+    centres, halves = _walls(cage)
+    cos_lo, cos_hi = _cos_range(plo, phi)
+    sin_lo, sin_hi = _cos_range(plo - math.pi / 2, phi - math.pi / 2)  # sin t = cos(t - pi/2)
+    acos_lo, acos_hi = _abs_range(cos_lo, cos_hi)
+    asin_lo, asin_hi = _abs_range(sin_lo, sin_hi)
+    ac, as_ = acos_hi[:, None], asin_hi[:, None]
+    ac_lo, as_lo = acos_lo[:, None], asin_lo[:, None]
+    pad = ROUNDING_PAD
+    Qx, Qy, Qz = halves[:, 0], halves[:, 1], halves[:, 2]
+    # d = wall centre - body centre, as intervals (B, walls)
+    dx_lo = centres[:, 0] - hi[:, 0, None]
+    dx_hi = centres[:, 0] - lo[:, 0, None]
+    dy_lo = centres[:, 1] - hi[:, 1, None]
+    dy_hi = centres[:, 1] - lo[:, 1, None]
+    dz_lo = centres[:, 2] - hi[:, 2, None]
+    dz_hi = centres[:, 2] - lo[:, 2, None]
+    cl, ch = cos_lo[:, None], cos_hi[:, None]
+    sl, sh = sin_lo[:, None], sin_hi[:, None]
+    # projections of d: on C's x, y, z, body x (d.e1 = dx cos + dy sin), body y (-dx sin + dy cos)
+    p1_lo, p1_hi = _mul(dx_lo, dx_hi, cl, ch)
+    p2_lo, p2_hi = _mul(dy_lo, dy_hi, sl, sh)
+    q1_lo, q1_hi = _mul(dx_lo, dx_hi, sl, sh)
+    q2_lo, q2_hi = _mul(dy_lo, dy_hi, cl, ch)
+    proj = [
+        (dx_lo, dx_hi),
+        (dy_lo, dy_hi),
+        (dz_lo, dz_hi),
+        (p1_lo + p2_lo, p1_hi + p2_hi),
+        (q2_lo - q1_hi, q2_hi - q1_lo),
+    ]
+    # half projections h = body + wall, as (upper bound, lower bound)
+    half = [
+        (a * ac + b * as_ + Qx, a * ac_lo + b * as_lo + Qx),
+        (a * as_ + b * ac + Qy, a * as_lo + b * ac_lo + Qy),
+        (c + Qz, c + Qz),
+        (a + Qx * ac + Qy * as_, a + Qx * ac_lo + Qy * as_lo),
+        (b + Qx * as_ + Qy * ac, b + Qx * as_lo + Qy * ac_lo),
+    ]
+    separated = np.zeros(dx_lo.shape, dtype=bool)
+    touching = np.ones(dx_lo.shape, dtype=bool)
+    for (d_lo, d_hi), (h_hi, h_lo) in zip(proj, half, strict=True):
+        separated |= _min_abs(d_lo, d_hi) > h_hi + pad
+        touching &= _max_abs(d_lo, d_hi) + pad < h_lo
+    return separated, touching
+
+
+def _all_collide(lo: np.ndarray, hi: np.ndarray, cage: CageGeometry) -> np.ndarray:
+    """bool (B,): every state of each box touches some wall (inner-disk argument)."""
+    a, b, c = cage.body_half_extents
+    centres, halves = _walls(cage)
+    mid = 0.5 * (lo + hi)
+    delta = np.hypot(0.5 * (hi[:, 0] - lo[:, 0]), 0.5 * (hi[:, 1] - lo[:, 1]))
+    radius = min(a, b) - delta - ROUNDING_PAD  # disk inside every footprint
+    # z interval common to all states: [z_hi - c, z_lo + c]
+    z_top = hi[:, 2] - c + ROUNDING_PAD
+    z_bottom = lo[:, 2] + c - ROUNDING_PAD
+    wall_lo = centres - halves
+    wall_hi = centres + halves
+    # distance from the disk centre to each wall rectangle in (x, y)
+    gap_x = np.maximum(
+        0.0, np.maximum(wall_lo[:, 0] - mid[:, 0, None], mid[:, 0, None] - wall_hi[:, 0])
+    )
+    gap_y = np.maximum(
+        0.0, np.maximum(wall_lo[:, 1] - mid[:, 1, None], mid[:, 1, None] - wall_hi[:, 1])
+    )
+    xy_hit = np.hypot(gap_x, gap_y) + ROUNDING_PAD < radius[:, None]
+    z_hit = (
+        (z_top[:, None] < wall_hi[:, 2])
+        & (z_bottom[:, None] > wall_lo[:, 2])
+        & (z_top < z_bottom)[:, None]
+    )
+    return np.any(xy_hit & z_hit & (radius > 0)[:, None], axis=-1)
+
+
+def box_collision_verdicts(
+    lo: np.ndarray, hi: np.ndarray, cage: CageGeometry, psi_splits: int = 4
+) -> np.ndarray:
+    """Batched verdict codes (B,) for boxes lo, hi (B, 8): 0 safe, 1 unknown, 2 unsafe."""
+    lo = np.array(lo, dtype=float, ndmin=2)
+    hi = np.array(hi, dtype=float, ndmin=2)
+    if lo.shape != hi.shape or lo.shape[-1] != 8 or lo.ndim != 2:
+        raise ValueError(f"lo and hi must both have shape (B, 8), got {lo.shape} and {hi.shape}")
+    if not (np.all(np.isfinite(lo[:, :4])) and np.all(np.isfinite(hi[:, :4]))):
+        raise ValueError("box bounds have non-finite position or yaw")
+    if np.any(lo > hi):
+        raise ValueError("box has lo > hi in some component")
+    if psi_splits < 1:
+        raise ValueError(f"psi_splits must be >= 1, got {psi_splits}")
+    safe = np.ones((lo.shape[0], _walls(cage)[0].shape[0]), dtype=bool)
+    every_piece_touches = np.ones(lo.shape[0], dtype=bool)
+    edges = np.linspace(0.0, 1.0, psi_splits + 1)
+    width = hi[:, 3] - lo[:, 3]
+    for k in range(psi_splits):
+        plo = lo[:, 3] + edges[k] * width
+        phi = hi[:, 3] if k == psi_splits - 1 else lo[:, 3] + edges[k + 1] * width
+        # overlap adjacent pieces by the pad so rounding of the split points loses nothing
+        separated, touching = _psi_piece(lo, hi, plo - _TRIG_PAD, phi + _TRIG_PAD, cage)
+        safe &= separated
+        every_piece_touches &= np.any(touching, axis=-1)
+    verdict = np.full(lo.shape[0], UNKNOWN)
+    verdict[np.all(safe, axis=-1)] = SAFE
+    verdict[every_piece_touches | _all_collide(lo, hi, cage)] = UNSAFE
+    return verdict
+
+
+def box_may_collide(lo: np.ndarray, hi: np.ndarray, cage: CageGeometry) -> str:
+    """Verdict for one box lo, hi (8,): "safe", "unsafe" or "unknown" (see module doc)."""
+    lo = np.asarray(lo, dtype=float)
+    hi = np.asarray(hi, dtype=float)
+    if lo.shape != (8,) or hi.shape != (8,):
+        raise ValueError(f"lo and hi must have shape (8,), got {lo.shape} and {hi.shape}")
+    return VERDICTS[int(box_collision_verdicts(lo[None], hi[None], cage)[0])]
+
+
+class CageCollisionCheck:
+    """The closed loop's SafeSetCheck hook: check(box_lo, box_hi) -> "safe"|"unsafe"|"unknown"."""
+
+    def __init__(self, cage: CageGeometry, psi_splits: int = 4) -> None:
+        self.cage = cage
+        self.psi_splits = psi_splits
+
+    def check(self, box_lo: np.ndarray, box_hi: np.ndarray) -> str:
+        code = box_collision_verdicts(
+            np.asarray(box_lo)[None], np.asarray(box_hi)[None], self.cage, self.psi_splits
+        )
+        return VERDICTS[int(code[0])]
+
+    def check_batch(self, box_lo: np.ndarray, box_hi: np.ndarray) -> np.ndarray:
+        """Verdict codes (B,) (0 safe, 1 unknown, 2 unsafe) for boxes (B, 8)."""
+        return box_collision_verdicts(box_lo, box_hi, self.cage, self.psi_splits)

@@ -1,0 +1,181 @@
+"""Fast path of `nn_reach` when every model stays linear (Bernstein order 1, input degree <= 1).
+
+With order-1 fits (the chord, the Bernstein polynomial of order 1) and linear input models,
+every intermediate model is `c + sum_j g_j z_j + [-rad, rad]` with each z_j in [-1, 1] (the
+domain variables t and the symbols eps alike): a zonotope. This module propagates such models
+as plain arrays, G (rows, neurons, columns) and rad (rows, neurons), with a handful of fused
+numpy calls per layer instead of the generic Taylor-model operations - the same mathematics
+as `nn_reach` (one matmul per layer, the three-case ReLU law, symbolic remainders) and the
+same rounding rules (every bound from `shield.reach.rounding`):
+
+- affine: G' = W G (+ b on column 0); rad' = |W| rad + (rounding of the matmul, Higham's
+  gamma bound on |W| (|G| 1 + 2 rad) + |b|, as in `arithmetic.affine`).
+- bound: c +- (sum_j |g_j| + rad), outward rounded.
+- fit of order 1 on [a, b]: P(y) = lam y + mu with lam = (f(b) - f(a)) / (b - a),
+  mu = f(a) - lam a (ReLU: exact chord, error [-(-a b / (b - a)), 0] when a < 0 < b, else 0,
+  plus 8 U (|a| + |b|) for the float lam, mu; tanh/sigmoid: `bernstein_fit` order 1 in y).
+  The composed model is lam G + mu with the error interval re-centred into c and its radius
+  either a new symbol (symbolic mode) or added to rad.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from shield.reach import rounding
+from shield.reach.bernstein import fit_unchecked
+from shield.reach.rounding import ETA, U
+
+if TYPE_CHECKING:
+    from shield.reach.network import Layer
+
+__all__ = ["LinearModels", "linear_affine", "linear_bound", "linear_activation"]
+
+
+class LinearModels:
+    """Zonotope models: G (R, N, C) with column 0 the constant, rad (R, N) >= 0."""
+
+    __slots__ = ("G", "rad")
+
+    def __init__(self, G: np.ndarray, rad: np.ndarray) -> None:
+        self.G = G
+        self.rad = rad
+
+
+def linear_affine(layer: Layer, models: LinearModels, abs_weight: np.ndarray) -> LinearModels:
+    """W @ models + b for the whole batch: one matmul (see the module docstring)."""
+    weight, bias = layer.weight, layer.bias
+    G = np.matmul(weight, models.G)
+    G[..., 0] += bias
+    n_in = weight.shape[1]
+    # |W| (sum_j |g_j| + 2 rad) + |b|: the magnitude of every dot product's terms
+    magnitude = np.abs(models.G).sum(axis=-1) + 2.0 * models.rad
+    error = rounding.accumulated_error(
+        magnitude @ abs_weight.T + np.abs(bias), n_in + 2, G.shape[-1] + 2
+    )
+    spread = models.rad @ abs_weight.T
+    rad = rounding.sum_up(spread, rounding.accumulated_error(spread, n_in, 1), error)
+    return LinearModels(G, rad)
+
+
+def linear_bound(models: LinearModels) -> tuple[np.ndarray, np.ndarray]:
+    """Sound (lo, hi), each (R, N): c -+ (sum |g_j| + rad); non-finite -> (-inf, inf)."""
+    G = models.G
+    centre = G[..., 0]
+    spread = np.abs(G[..., 1:]).sum(axis=-1)
+    width = rounding.sum_up(
+        spread,
+        models.rad,
+        rounding.accumulated_error(spread + np.abs(centre), G.shape[-1], 1),
+    )
+    lo = rounding.down(centre - width)
+    hi = rounding.up(centre + width)
+    bad = ~(np.isfinite(lo) & np.isfinite(hi))
+    if bad.any():
+        lo = np.where(bad, -np.inf, lo)
+        hi = np.where(bad, np.inf, hi)
+    return lo, hi
+
+
+def _order_one_fits(
+    name: str, a: np.ndarray, b: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(lam, mu, err_lo, err_hi) with act(y) - (lam y + mu) in [err_lo, err_hi] on [a, b]."""
+    if name != "relu":
+        fit = fit_unchecked(name, a, b, 1, "y")
+        return fit.coeffs[:, 1], fit.coeffs[:, 0], fit.err_lo, fit.err_hi
+    relu_a = np.maximum(a, 0.0)
+    relu_b = np.maximum(b, 0.0)
+    span = b - a
+    degenerate = span <= 0.0
+    # lam = (relu(b) - relu(a)) / (b - a); a point interval: the slope of relu there
+    lam = np.where(
+        degenerate, (a > 0.0).astype(np.float64), (relu_b - relu_a) / np.where(degenerate, 1, span)
+    )
+    mu = relu_a - lam * a
+    # chord - relu is largest at 0: -a b / (b - a) when a < 0 < b (exact chord), else 0
+    straddling = (a < 0.0) & (b > 0.0)
+    kink = np.where(straddling, rounding.up(-mu * (1.0 + 4.0 * U)), 0.0)
+    # float lam, mu vs the exact chord: |dlam| |y| + |dmu| <= 8 U (|a| + |b|) (see docstring)
+    slop = rounding.up(8.0 * U * (np.abs(a) + np.abs(b)) + 4.0 * ETA)
+    return lam, mu, -rounding.add_up(kink, slop), slop
+
+
+def linear_activation(
+    name: str,
+    pre: LinearModels,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    optimized: bool,
+    symbolic: bool,
+) -> LinearModels:
+    """act(pre) with order-1 fits; `optimized` applies the three-case ReLU law."""
+    if name == "affine":
+        return pre
+    R, N, C = pre.G.shape
+    finite = np.isfinite(lo) & np.isfinite(hi)
+    if name == "relu" and optimized:
+        keep = (lo >= 0.0) & finite
+        fitted = ~(keep | ((hi <= 0.0) & finite))
+    else:
+        keep = np.zeros(lo.shape, dtype=bool)
+        fitted = np.ones(lo.shape, dtype=bool)
+    G = pre.G * keep[..., None]
+    rad = pre.rad * keep
+    index = np.flatnonzero(fitted & finite)
+    broken = np.flatnonzero(fitted & ~finite)
+    G_flat = G.reshape(R * N, C)
+    rad_flat = rad.reshape(R * N)
+    new_block = None
+    if index.size:
+        a, b = lo.reshape(-1)[index], hi.reshape(-1)[index]
+        lam, mu, err_lo, err_hi = _order_one_fits(name, a, b)
+        sub = pre.G.reshape(R * N, C)[index] * lam[:, None]
+        # re-centre the fit error: e = mid + [-half, half]
+        mid = 0.5 * (err_lo + err_hi)
+        half = np.maximum(rounding.up(err_hi - mid), rounding.up(mid - err_lo))
+        shift = mu + mid
+        sub[:, 0] += shift
+        # each coefficient one rounded product; the constant two more roundings (the shift's
+        # sum and the addition), bounded by U (|shift| + |c0'|) each
+        op_error = rounding.single_op_error(
+            np.abs(sub).sum(axis=-1) + np.abs(sub[:, 0]) + np.abs(shift), C + 3
+        )
+        carried = rounding.mul_up(np.abs(lam), pre.rad.reshape(R * N)[index])
+        G_flat[index] = sub
+        if symbolic:
+            rad_flat[index] = carried
+            new_block = _new_symbols(index, R, N, rounding.add_up(half, op_error))
+        else:
+            rad_flat[index] = rounding.sum_up(carried, half, op_error)
+    if broken.size:
+        _unbounded(name, G_flat, rad_flat, broken)
+    G = G_flat.reshape(R, N, C)
+    if new_block is not None:
+        G = np.concatenate([G, new_block.reshape(R, N, -1)], axis=-1)
+    return LinearModels(G, rad_flat.reshape(R, N))
+
+
+def _new_symbols(index: np.ndarray, R: int, N: int, radius: np.ndarray) -> np.ndarray:
+    """(R * N, K) block: the fitted models of a row get consecutive new symbol columns."""
+    rows = index // N
+    counts = np.bincount(rows, minlength=R)
+    starts = np.cumsum(counts) - counts
+    rank = np.arange(index.size) - starts[rows]
+    block = np.zeros((R * N, int(counts.max())))
+    block[index, rank] = radius
+    return block
+
+
+def _unbounded(name: str, G: np.ndarray, rad: np.ndarray, index: np.ndarray) -> None:
+    """Neurons without a finite input bound: the activation's range (ReLU: infinite)."""
+    G[index] = 0.0
+    if name == "tanh":
+        rad[index] = 1.0
+    elif name == "sigmoid":
+        G[index, 0] = 0.5
+        rad[index] = 0.5
+    else:
+        rad[index] = np.inf

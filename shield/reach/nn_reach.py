@@ -1,0 +1,348 @@
+"""Propagate Taylor models through a `Network` (the paper's Section III-A and eq. 6).
+
+A layer is ONE `affine(W, tm, b)` call for the whole layer and the whole batch of boxes,
+then the activation, vectorised over every neuron of every box:
+
+- mode "optimized" (the paper's three-case ReLU law, eq. 6), per neuron and box, with
+  [lo, hi] a sound bound of the pre-activation model:
+    hi <= 0  (stably inactive): exactly 0 (coefficients, symbols and remainder zero);
+    lo >= 0  (stably active):   the pre-activation model unchanged;
+    otherwise (straddling):     p_sigma(TM) + Int(r_k) + I_sigma: a Bernstein fit of order d on
+                                [lo, hi] (shield.reach.bernstein) composed with the model, and
+                                the fit's error added to the remainder.
+  Only the straddling neurons are fitted (gathered, fitted and composed together, scattered
+  back). tanh / sigmoid neurons always get a Bernstein fit (or, where it is narrower, the
+  constant interval [act(lo), act(hi)]).
+- mode "polar": a Bernstein fit for every neuron (plain POLAR behaviour, for the comparison).
+
+The Bernstein polynomial is composed in the normalised variable t = (y - c) * s, which keeps
+its coefficients well conditioned; the normalisation is Taylor-model arithmetic (sound).
+Non-finite pre-activation bounds (overflow) give non-finite remainders, so that every later
+bound is non-finite and a caller's `is_finite` check turns the result into "unknown".
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from shield.reach import nn_linear, rounding
+from shield.reach.arithmetic import add_constant, affine, relayout, scale
+from shield.reach.bernstein import MAX_ORDER, bernstein_fit
+from shield.reach.bounds import bound
+from shield.reach.compose import compose_univariate
+from shield.reach.interval_propagation import (
+    check_box,
+    interval_activation,
+    interval_output_map,
+)
+from shield.reach.network import Network
+from shield.reach.taylor_model import TaylorModel
+
+__all__ = [
+    "NetworkReachSettings",
+    "propagate_network",
+    "network_output_bounds",
+    "MODES",
+]
+
+MODES = ("optimized", "polar")
+
+
+@dataclass(frozen=True)
+class NetworkReachSettings:
+    """Settings of Taylor-model propagation through a network.
+
+    taylor_order: order of the Taylor models built from boxes (`network_output_bounds`);
+        `propagate_network` keeps the order of the model it is given.
+    bernstein_order: order d of the activation fits (1..16).
+    mode: "optimized" (three-case ReLU law) or "polar" (fit every neuron).
+    symbolic: carry each fitted neuron's remainder as a new symbol (POLAR-Express's
+        symbolic remainder) instead of an interval, so later layers keep its sign.
+    """
+
+    taylor_order: int = 2
+    bernstein_order: int = 2
+    mode: str = "optimized"
+    symbolic: bool = True
+
+    def __post_init__(self) -> None:
+        if not 1 <= int(self.taylor_order) <= 10:
+            raise ValueError(f"taylor_order {self.taylor_order} outside 1..10")
+        if not 1 <= int(self.bernstein_order) <= MAX_ORDER:
+            raise ValueError(f"bernstein_order {self.bernstein_order} outside 1..{MAX_ORDER}")
+        if self.mode not in MODES:
+            raise ValueError(f"mode {self.mode!r} is not one of {MODES}")
+
+
+def propagate_network(
+    network: Network, input_tm: TaylorModel, settings: NetworkReachSettings
+) -> TaylorModel:
+    """Models of the network's outputs `u = scale (NN(x) - offset)` for x in `input_tm`.
+
+    input_tm: batch shape (*batch, n_inputs); returns batch shape (*batch, n_outputs).
+    """
+    if input_tm.ndim < 1 or input_tm.shape[-1] != network.n_inputs:
+        raise ValueError(
+            f"input models have batch shape {input_tm.shape}, the network takes "
+            f"{network.n_inputs} inputs"
+        )
+    if settings.bernstein_order == 1 and input_tm.degree <= 1:
+        tm = _propagate_linear(network, input_tm, settings)
+    else:
+        tm = input_tm
+        for layer in network.layers:
+            tm = affine(layer.weight, tm, layer.bias)
+            tm = activation_model(layer.activation, tm, settings)
+    if network.has_output_map:
+        # u = scale * (NN(x) - offset)
+        tm = scale(add_constant(tm, -network.output_offset), network.output_scale)
+    return tm
+
+
+def network_output_bounds(
+    network: Network, lo: np.ndarray, hi: np.ndarray, settings: NetworkReachSettings
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sound bounds of the network's outputs over boxes [lo, hi] (*batch, n_inputs).
+
+    Taylor models through every layer but the last activation; the last (monotone) activation
+    and the output map are applied to the bound of the last pre-activation, which is tighter
+    than a polynomial fit. Returns (lower, upper), each (*batch, n_outputs); non-finite
+    entries mean "no bound" (see `shield.reach.bounds.is_finite`).
+    """
+    lo, hi = check_box(lo, hi, network.n_inputs)
+    if settings.bernstein_order == 1:
+        return _bounds_linear(network, lo, hi, settings)
+    tm = TaylorModel.from_box(lo, hi, settings.taylor_order)
+    layers = network.layers
+    for layer in layers[:-1]:
+        tm = affine(layer.weight, tm, layer.bias)
+        tm = activation_model(layer.activation, tm, settings)
+    last = layers[-1]
+    out_lo, out_hi = bound(affine(last.weight, tm, last.bias))
+    out_lo, out_hi = interval_activation(last.activation, out_lo, out_hi)
+    return interval_output_map(network, out_lo, out_hi)
+
+
+#: Boxes per chunk of the linear fast path: a chunk's arrays stay in the cache.
+CHUNK_BOXES = 64
+
+
+def _bounds_linear(
+    network: Network, lo: np.ndarray, hi: np.ndarray, settings: NetworkReachSettings
+) -> tuple[np.ndarray, np.ndarray]:
+    """`network_output_bounds` through `nn_linear` (Bernstein order 1), in chunks of boxes."""
+    batch = lo.shape[:-1]
+    n = lo.shape[-1]
+    flat_lo, flat_hi = lo.reshape(-1, n), hi.reshape(-1, n)
+    out_lo = np.empty((flat_lo.shape[0], network.n_outputs))
+    out_hi = np.empty_like(out_lo)
+    abs_weights = [np.abs(layer.weight) for layer in network.layers]
+    optimized = settings.mode == "optimized"
+    eye = np.eye(n)
+    for start in range(0, flat_lo.shape[0], CHUNK_BOXES):
+        chunk = slice(start, start + CHUNK_BOXES)
+        c_lo, c_hi = flat_lo[chunk], flat_hi[chunk]
+        mid = 0.5 * (c_lo + c_hi)
+        # [mid - rad, mid + rad] must contain [lo, hi] despite mid's rounding
+        rad = np.maximum(rounding.up(c_hi - mid), rounding.up(mid - c_lo))
+        G = np.concatenate([mid[:, :, None], rad[:, :, None] * eye], axis=-1)
+        models = nn_linear.LinearModels(G, np.zeros_like(mid))
+        for layer, abs_weight in zip(network.layers[:-1], abs_weights[:-1], strict=True):
+            models = nn_linear.linear_affine(layer, models, abs_weight)
+            if layer.activation != "affine":
+                b_lo, b_hi = nn_linear.linear_bound(models)
+                models = nn_linear.linear_activation(
+                    layer.activation, models, b_lo, b_hi, optimized, settings.symbolic
+                )
+        last = network.layers[-1]
+        b_lo, b_hi = nn_linear.linear_bound(nn_linear.linear_affine(last, models, abs_weights[-1]))
+        out_lo[chunk], out_hi[chunk] = interval_activation(last.activation, b_lo, b_hi)
+    out_lo, out_hi = interval_output_map(network, out_lo, out_hi)
+    return out_lo.reshape(batch + (-1,)), out_hi.reshape(batch + (-1,))
+
+
+def _propagate_linear(
+    network: Network, input_tm: TaylorModel, settings: NetworkReachSettings
+) -> TaylorModel:
+    """The layers of `propagate_network` through `nn_linear` (order-1 fits, degree <= 1)."""
+    batch = input_tm.shape
+    width = input_tm.data.shape[-1]
+    G = input_tm.data.reshape((-1,) + batch[-1:] + (width,)).copy()
+    # the interval remainder as a centred radius (the centre moves into the constant)
+    rem_mid = 0.5 * (input_tm.rem_lo + input_tm.rem_hi)
+    rem_rad = np.maximum(
+        rounding.up(input_tm.rem_hi - rem_mid), rounding.up(rem_mid - input_tm.rem_lo)
+    ).reshape(G.shape[:2])
+    G[..., 0] += rem_mid.reshape(G.shape[:2])
+    rem_rad = rounding.add_up(rem_rad, rounding.single_op_error(np.abs(G[..., 0]), 1))
+    models = nn_linear.LinearModels(G, rem_rad)
+    optimized = settings.mode == "optimized"
+    for layer in network.layers:
+        models = nn_linear.linear_affine(layer, models, np.abs(layer.weight))
+        if layer.activation != "affine":
+            b_lo, b_hi = nn_linear.linear_bound(models)
+            models = nn_linear.linear_activation(
+                layer.activation, models, b_lo, b_hi, optimized, settings.symbolic
+            )
+    out_batch = batch[:-1] + (network.n_outputs,)
+    data = models.G.reshape(out_batch + (models.G.shape[-1],))
+    rad = models.rad.reshape(out_batch)
+    return TaylorModel._unsafe(
+        data, input_tm.n_coeffs, -rad, rad.copy(), input_tm.basis, input_tm.degree
+    )
+
+
+def activation_model(name: str, pre: TaylorModel, settings: NetworkReachSettings) -> TaylorModel:
+    """Models of act(pre) for every model of `pre` (batch shape kept)."""
+    if name == "affine":
+        return pre
+    lo, hi = bound(pre)
+    finite = np.isfinite(lo) & np.isfinite(hi)
+    if name == "relu" and settings.mode == "optimized":
+        active = (lo >= 0.0) & finite
+        inactive = (hi <= 0.0) & finite
+        fitted = ~(active | inactive)
+    else:
+        active = np.zeros(lo.shape, dtype=bool)
+        fitted = np.ones(lo.shape, dtype=bool)
+    return _piecewise(name, pre, lo, hi, finite, active, fitted, settings)
+
+
+def _piecewise(
+    name: str,
+    pre: TaylorModel,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    finite: np.ndarray,
+    active: np.ndarray,
+    fitted: np.ndarray,
+    settings: NetworkReachSettings,
+) -> TaylorModel:
+    """Assemble act(pre): `active` models kept, `fitted` ones replaced by a fit, others 0."""
+    batch = pre.shape
+    width = pre.data.shape[-1]
+    flat = pre.data.reshape(-1, width)
+    rem_lo_flat = pre.rem_lo.reshape(-1)
+    rem_hi_flat = pre.rem_hi.reshape(-1)
+    index = np.flatnonzero(fitted & finite)
+    degree, n_symbols = pre.degree, pre.n_symbols
+    fit_tm = None
+    if index.size:
+        sub = TaylorModel._unsafe(
+            flat[index], pre.n_coeffs, rem_lo_flat[index], rem_hi_flat[index], pre.basis, degree
+        )
+        fit_tm = _fit_and_compose(name, sub, lo.reshape(-1)[index], hi.reshape(-1)[index], settings)
+        degree, n_symbols = max(degree, fit_tm.degree), max(n_symbols, fit_tm.n_symbols)
+    new_symbols = None
+    if fit_tm is not None and settings.symbolic and pre.ndim >= 1:
+        fit_tm, new_symbols = _symbolize_rows(fit_tm, index, batch)
+    n_coeffs = pre.basis.prefix_size(degree)
+    keep = active.reshape(-1)
+    if degree == pre.degree and n_symbols == pre.n_symbols:
+        data = flat * keep[:, None]
+    else:
+        data = np.zeros((flat.shape[0], n_coeffs + n_symbols))
+        data[:, : pre.n_coeffs] = flat[:, : pre.n_coeffs] * keep[:, None]
+        data[:, n_coeffs : n_coeffs + pre.n_symbols] = flat[:, pre.n_coeffs :] * keep[:, None]
+    rem_lo = np.where(keep, rem_lo_flat, 0.0)
+    rem_hi = np.where(keep, rem_hi_flat, 0.0)
+    if fit_tm is not None:
+        data[index] = relayout(fit_tm, degree, n_symbols)
+        rem_lo[index] = fit_tm.rem_lo
+        rem_hi[index] = fit_tm.rem_hi
+    broken = np.flatnonzero(fitted.reshape(-1) & ~finite.reshape(-1))
+    if broken.size:
+        _unbounded(name, data, rem_lo, rem_hi, broken)
+    if new_symbols is not None:
+        data = np.concatenate([data, new_symbols], axis=-1)
+        n_symbols += new_symbols.shape[-1]
+    return TaylorModel._unsafe(
+        data.reshape(batch + (n_coeffs + n_symbols,)),
+        n_coeffs,
+        rem_lo.reshape(batch),
+        rem_hi.reshape(batch),
+        pre.basis,
+        degree,
+    )
+
+
+def _symbolize_rows(
+    fit_tm: TaylorModel, index: np.ndarray, batch: tuple[int, ...]
+) -> tuple[TaylorModel, np.ndarray]:
+    """Move the fitted models' remainders into new symbols, one per fitted model of a row.
+
+    fit_tm: the (K,) fitted models at flat positions `index` of the batch (*rows, N).
+    Returns the models with zero remainder and the new symbol block (prod(batch), S_new):
+    in each row the fitted models get consecutive new columns (S_new = the largest count in a
+    row), so the new eps are distinct within a row and the block stays small.
+    """
+    n_models = batch[-1]
+    rows = index // n_models
+    counts = np.bincount(rows, minlength=int(np.prod(batch[:-1], dtype=np.int64)))
+    n_new = int(counts.max()) if counts.size else 0
+    # rank of each fitted model within its row (index is sorted, so rows are grouped)
+    starts = np.cumsum(counts) - counts
+    rank = np.arange(index.size) - starts[rows]
+    mid = 0.5 * (fit_tm.rem_lo + fit_tm.rem_hi)
+    data = fit_tm.data.copy()
+    # c0' = c0 + mid (one rounding), the radius covers [lo - mid, hi - mid] and that rounding
+    data[:, 0] += mid
+    rad = np.maximum(rounding.up(fit_tm.rem_hi - mid), rounding.up(mid - fit_tm.rem_lo))
+    rad = rounding.add_up(rad, rounding.single_op_error(np.abs(data[:, 0]), 1))
+    block = np.zeros((int(np.prod(batch, dtype=np.int64)), n_new))
+    block[index, rank] = rad
+    zeros = np.zeros(index.size)
+    moved = TaylorModel._unsafe(
+        data, fit_tm.n_coeffs, zeros, zeros.copy(), fit_tm.basis, fit_tm.degree
+    )
+    return moved, block
+
+
+def _unbounded(
+    name: str, data: np.ndarray, rem_lo: np.ndarray, rem_hi: np.ndarray, index: np.ndarray
+) -> None:
+    """Neurons whose input has no finite bound: the activation's whole range (in place)."""
+    data[index] = 0.0
+    if name == "tanh":
+        rem_lo[index], rem_hi[index] = -1.0, 1.0
+    elif name == "sigmoid":
+        rem_lo[index], rem_hi[index] = 0.0, 1.0
+    else:  # relu: [0, inf) - non-finite on purpose, so every later bound is "unknown"
+        rem_lo[index], rem_hi[index] = 0.0, np.inf
+
+
+def _fit_and_compose(
+    name: str, sub: TaylorModel, lo: np.ndarray, hi: np.ndarray, settings: NetworkReachSettings
+) -> TaylorModel:
+    """p_sigma(TM) + Int(r_k) + I_sigma for the models `sub` (K,) with input bounds [lo, hi]."""
+    if settings.bernstein_order == 1:
+        # a line: composing in powers of y needs no normalisation and truncates nothing
+        fit = bernstein_fit(name, lo, hi, settings.bernstein_order, variable="y")
+        composed = compose_univariate(fit.coeffs, sub)
+    else:
+        fit = bernstein_fit(name, lo, hi, settings.bernstein_order)
+        # t = (y - c) * s in [-1, 1]: the fit's variable
+        normalised = scale(add_constant(sub, -fit.center), fit.inv_radius)
+        composed = compose_univariate(fit.coeffs, normalised)
+    rem_lo = rounding.add_down(composed.rem_lo, fit.err_lo)
+    rem_hi = rounding.add_up(composed.rem_hi, fit.err_hi)
+    data = composed.data
+    if name != "relu":
+        # where [act(lo), act(hi)] (a constant model) is narrower than the fit's remainder
+        # alone, use it: both enclose act(y)
+        const_lo, const_hi = interval_activation(name, lo, hi)
+        flat = (const_hi - const_lo) < (rem_hi - rem_lo)
+        if flat.any():
+            data = data.copy()
+            data[flat] = 0.0
+            middle = 0.5 * (const_lo[flat] + const_hi[flat])
+            data[flat, 0] = middle
+            rem_lo = rem_lo.copy()
+            rem_hi = rem_hi.copy()
+            rem_lo[flat] = np.minimum(rounding.down(const_lo[flat] - middle), 0.0)
+            rem_hi[flat] = np.maximum(rounding.up(const_hi[flat] - middle), 0.0)
+    return TaylorModel._unsafe(
+        data, composed.n_coeffs, rem_lo, rem_hi, composed.basis, composed.degree
+    )

@@ -1,0 +1,166 @@
+"""The whole offline assessment: logs -> OP -> cells -> verdicts -> estimate, + Monte Carlo.
+
+The system under assessment is a `ReliabilitySystem`: a cell verifier (the closed-loop
+reachability verifier over the docking horizon) and a failure function for Monte Carlo (the
+vectorised simulator), both over the same state vector. `shield.reliability.docking` builds
+the BlueROV2 one; tests use small systems whose answers are known.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from shield.reliability.estimate import EstimateSettings, ReliabilityEstimate, estimate_pfd
+from shield.reliability.executor import ExecutorSettings, RunReport, run_cells
+from shield.reliability.kl import KLPoint, kl_convergence
+from shield.reliability.logs import LogReadResult, read_flight_logs
+from shield.reliability.montecarlo import MonteCarloResult, monte_carlo
+from shield.reliability.partitions import Cells, clip_to_support, grid_cells, radius_cells
+from shield.reliability.profile import OperationalProfile, ProfileSettings, fit_profile
+from shield.reliability.verdicts import CellVerifier, VerifyCells
+
+__all__ = ["Assessment", "AssessmentSettings", "ReliabilitySystem", "assess", "assess_samples"]
+
+
+class ReliabilitySystem(Protocol):
+    """state_names: the d components; verifier: a picklable CellVerifier; failure_fn(x0 (B, d))
+    -> (B,) bool from simulation; description: one line for the report."""
+
+    state_names: tuple[str, ...]
+    description: str
+
+    @property
+    def verifier(self) -> CellVerifier: ...
+
+    def failure_fn(self, states: np.ndarray) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class AssessmentSettings:
+    """radius: half-width of the cells around samples (scalar or per component). grid: cells
+    per active component instead (None = radius cells); grid_margin: how many of the OP's
+    largest kernel widths the grid extends beyond the samples. split_budget: verifier boxes
+    per cell (1 = no splitting). mc_samples: Monte Carlo runs (0 = none)."""
+
+    radius: float | tuple[float, ...] = 0.05
+    grid: int | None = None
+    grid_margin: float = 3.0
+    split_budget: int = 1
+    kl_step: int = 50
+    mc_samples: int = 1000
+    mc_seed: int = 1
+    profile: ProfileSettings = field(default_factory=ProfileSettings)
+    estimate: EstimateSettings = field(default_factory=EstimateSettings)
+    executor: ExecutorSettings = field(default_factory=ExecutorSettings)
+
+
+@dataclass(frozen=True)
+class Assessment:
+    logs: LogReadResult | None
+    samples: np.ndarray
+    profile: OperationalProfile
+    kl: list[KLPoint]
+    cells: Cells
+    run: RunReport
+    estimate: ReliabilityEstimate
+    monte_carlo: MonteCarloResult | None
+    settings: AssessmentSettings
+    system_description: str
+    state_names: tuple[str, ...]
+    seconds: dict[str, float]
+
+    @property
+    def conservative(self) -> bool:
+        """The interval estimate is at least as pessimistic as Monte Carlo's point estimate."""
+        return self.monte_carlo is None or self.estimate.pfd_upper >= self.monte_carlo.pfd
+
+
+def build_cells(
+    samples: np.ndarray, profile: OperationalProfile, settings: AssessmentSettings
+) -> Cells:
+    """Radius cells around the samples, or a grid; cut to the OP's fixed values."""
+    if settings.grid is None:
+        cells = radius_cells(samples, np.asarray(settings.radius, dtype=np.float64))
+    else:
+        pad = settings.grid_margin * profile.scales.max(axis=0)
+        cells = grid_cells(samples.min(axis=0) - pad, samples.max(axis=0) + pad, settings.grid)
+    lo, hi, keep = clip_to_support(cells.lo, cells.hi, profile)
+    return Cells(lo[keep], hi[keep], cells.centres[keep], cells.kind, cells.sample_index[keep])
+
+
+def assess_samples(
+    samples: np.ndarray,
+    system: ReliabilitySystem,
+    settings: AssessmentSettings = AssessmentSettings(),
+    logs: LogReadResult | None = None,
+) -> Assessment:
+    """Assess from initial states (n, d) in mission order."""
+    x = np.asarray(samples, dtype=np.float64)
+    d = len(system.state_names)
+    if x.ndim != 2 or x.shape[1] != d:
+        raise ValueError(f"samples must be (n, {d}) for {system.state_names}, got {x.shape}")
+    if x.shape[0] < 2:
+        raise ValueError(f"need at least 2 missions to fit an operational profile, got {len(x)}")
+    seconds: dict[str, float] = {}
+    t = time.perf_counter()
+    profile = fit_profile(x, settings.profile)
+    kl = kl_convergence(x, settings.profile, step=settings.kl_step)
+    seconds["profile"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    cells = build_cells(x, profile, settings)
+    fn = VerifyCells(system.verifier, settings.split_budget)
+    run = run_cells(fn, cells.lo, cells.hi, settings.executor)
+    seconds["verify"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    estimate = estimate_pfd(profile, cells, run.results, x, settings.profile, settings.estimate)
+    seconds["estimate"] = time.perf_counter() - t
+
+    mc = None
+    if settings.mc_samples > 0:
+        t = time.perf_counter()
+        mc = monte_carlo(
+            profile,
+            system.failure_fn,
+            settings.mc_samples,
+            settings.mc_seed,
+            settings.estimate.confidence,
+        )
+        seconds["monte_carlo"] = time.perf_counter() - t
+    return Assessment(
+        logs,
+        x,
+        profile,
+        kl,
+        cells,
+        run,
+        estimate,
+        mc,
+        settings,
+        system.description,
+        tuple(system.state_names),
+        seconds,
+    )
+
+
+def assess(
+    paths: Sequence[str | Path],
+    system: ReliabilitySystem,
+    settings: AssessmentSettings = AssessmentSettings(),
+) -> Assessment:
+    """Read the flight logs and assess the missions found in them."""
+    logs = read_flight_logs(paths)
+    if len(logs.missions) < 2:
+        problems = "; ".join(f"{p.path}: {p.detail}" for p in logs.problems) or "none reported"
+        raise ValueError(
+            f"found {len(logs.missions)} mission(s) in the logs, need at least 2 "
+            f"(problems: {problems})"
+        )
+    return assess_samples(logs.initial_states(), system, settings, logs)

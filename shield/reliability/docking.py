@@ -1,0 +1,183 @@
+"""The system under assessment: the BlueROV2 docking into the cage under the shipped policy.
+
+- Verifier: the closed-loop reachability verifier (shield.reach.closed_loop.reach_batch) over
+  `horizon.steps` control periods from each cell, the property being that every
+  whole-period enclosure is "safe" for the cage collision test (shield.plant.box_check).
+- Monte Carlo: the vectorised simulator (shield.plant.simulate) over the same horizon with
+  the same policy; a run fails when the body touches a wall (checked after every RK4
+  sub-step). Once docked a simulated vehicle is frozen, while the verifier keeps flying it:
+  this only makes the verifier more pessimistic, never less.
+
+Settings come from configs/reliability.toml (validated, errors name file, key and range);
+the period and RK4 sub-steps of the simulation from configs/profile.toml. Everything heavy
+(the network, the plant) is built lazily in each worker process, once.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "DockingSystem",
+    "DockingVerifier",
+    "ReliabilityConfig",
+    "docking_system",
+    "load_reliability_config",
+]
+
+REPO = Path(__file__).resolve().parents[2]
+DEFAULT_CONFIG = REPO / "configs" / "reliability.toml"
+
+
+@dataclass(frozen=True)
+class ReliabilityConfig:
+    steps: int
+    taylor_order: int
+    bernstein_order: int
+    mode: str
+    integration_substeps: int
+    max_width_m: float
+    search_samples: int
+    mc_batch_size: int
+    path: str
+
+
+def load_reliability_config(path: str | Path | None = None) -> ReliabilityConfig:
+    """Read and validate configs/reliability.toml (or `path`)."""
+    from shield.plant.config_io import ConfigReader
+
+    cfg = ConfigReader.open(DEFAULT_CONFIG if path is None else path)
+    return ReliabilityConfig(
+        steps=cfg.integer("horizon.steps", lo=1, hi=100_000),
+        taylor_order=cfg.integer("verifier.taylor_order", lo=1, hi=8),
+        bernstein_order=cfg.integer("verifier.bernstein_order", lo=1, hi=12),
+        mode=cfg.choice("verifier.mode", ("optimized", "polar")),
+        integration_substeps=cfg.integer("verifier.integration_substeps", lo=1, hi=64),
+        max_width_m=cfg.number("verifier.max_width_m", lo=0.0, lo_open=True),
+        search_samples=cfg.integer("verifier.search_samples", lo=0, hi=100_000),
+        mc_batch_size=cfg.integer("montecarlo.batch_size", lo=1, hi=1_000_000),
+        path=str(cfg.path),
+    )
+
+
+def _file_digest(*paths: Path) -> str:
+    h = hashlib.sha256()
+    for p in paths:
+        h.update(p.read_bytes() if p.is_file() else b"<missing>")
+    return h.hexdigest()[:16]
+
+
+@cache
+def _problem_parts(config_path: str) -> tuple[Any, Any, ReliabilityConfig]:
+    """(ClosedLoopProblem template, ReachSettings, config), built once per process."""
+    import torch
+
+    torch.set_num_threads(1)
+    from policy.actor import actor_network
+    from shield.plant import BlueROVDynamics, CageCollisionCheck, load_cage, load_vehicle
+    from shield.plant.profile import load_profile
+    from shield.reach.closed_loop import ClosedLoopProblem, ReachSettings
+    from shield.reach.properties import SafeSetProperty
+
+    config = load_reliability_config(config_path)
+    episode = load_profile()
+    problem = ClosedLoopProblem(
+        dynamics=BlueROVDynamics(load_vehicle()),
+        network=actor_network(),
+        network_inputs=tuple(range(8)),
+        initial_lo=np.zeros(8),
+        initial_hi=np.zeros(8),
+        control_period=episode.control_period_s,
+        steps=config.steps,
+        properties=(SafeSetProperty(CageCollisionCheck(load_cage()), "no cage contact"),),
+    )
+    settings = ReachSettings(
+        taylor_order=config.taylor_order,
+        bernstein_order=config.bernstein_order,
+        mode=config.mode,
+        substeps=config.integration_substeps,
+        max_width=config.max_width_m,
+        search="unproven" if config.search_samples else "never",
+        search_samples=max(1, config.search_samples),
+        stop_when_unproven=True,
+    )
+    return problem, settings, config
+
+
+@dataclass(frozen=True)
+class DockingVerifier:
+    """CellVerifier: reach_batch over the configured horizon; verdicts are shield.reach's."""
+
+    config_path: str
+    fingerprint: str
+
+    def verify_cells(self, lo: np.ndarray, hi: np.ndarray) -> list[Any]:
+        from shield.reach.closed_loop import reach_batch
+
+        problem, settings, _ = _problem_parts(self.config_path)
+        return list(reach_batch(problem, lo, hi, settings).verdicts)
+
+
+@dataclass(frozen=True)
+class DockingSystem:
+    config_path: str
+    state_names: tuple[str, ...] = ("x", "y", "z", "psi", "u", "v", "w", "r")
+
+    @property
+    def description(self) -> str:
+        config = load_reliability_config(self.config_path)
+        return (
+            f"BlueROV2 docking under the shipped TD3 actor; failure = cage contact within "
+            f"{config.steps} control periods; verifier: {config.mode} mode, Taylor order "
+            f"{config.taylor_order}, Bernstein order {config.bernstein_order}"
+        )
+
+    @property
+    def verifier(self) -> DockingVerifier:
+        digest = _file_digest(
+            Path(self.config_path),
+            REPO / "policy" / "weights" / "actor.pt",
+            REPO / "configs" / "bluerov2.toml",
+            REPO / "configs" / "cage.toml",
+            REPO / "configs" / "profile.toml",
+        )
+        return DockingVerifier(self.config_path, f"docking:{digest}")
+
+    def failure_fn(self, states: np.ndarray) -> np.ndarray:
+        """(B, 8) initial states -> (B,) True where the simulated mission touches the cage."""
+        from policy.actor import load_actor
+        from shield.plant import load_cage, load_vehicle
+        from shield.plant.profile import load_profile
+        from shield.plant.simulate import simulate
+
+        config = load_reliability_config(self.config_path)
+        episode = load_profile()
+        actor, params, cage = load_actor(), load_vehicle(), load_cage()
+        x = np.asarray(states, dtype=np.float64)
+        failed = np.zeros(x.shape[0], bool)
+        for s in range(0, x.shape[0], config.mc_batch_size):
+            result = simulate(
+                x[s : s + config.mc_batch_size],
+                actor.act,
+                config.steps,
+                params,
+                episode.control_period_s,
+                episode.substeps,
+                cage,
+                record=False,
+            )
+            failed[s : s + config.mc_batch_size] = result.collided
+        return failed
+
+
+def docking_system(config_path: str | Path | None = None) -> DockingSystem:
+    """The default system of `rovshield reliability`."""
+    path = Path(DEFAULT_CONFIG if config_path is None else config_path)
+    load_reliability_config(path)  # fail early, with the file and key, on a bad config
+    return DockingSystem(str(path))

@@ -1,0 +1,207 @@
+"""Run a cell function over many cells: serially, on a local process pool, or on Ray.
+
+Cells are independent, so they are cut into chunks (one verifier call each) and farmed out.
+Whatever the executor, the results come back in cell order and are the same (the cell
+function is deterministic; the tests check it).
+
+Resumable: with a cache directory, each finished chunk is appended to
+``<cache_dir>/<fingerprint>.jsonl`` (one JSON line per cell, keyed by a hash of the cell's
+exact bounds, flushed and fsync'ed), so an interrupted run re-verifies only what was not
+finished. A half-written last line (the process was killed mid-write) is ignored.
+
+Progress: a tqdm bar (on stderr) with cells done, rate and time left.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal, Protocol
+
+import numpy as np
+
+from shield.reliability.verdicts import CellResult
+
+__all__ = ["CellFunction", "ExecutorSettings", "RunReport", "run_cells"]
+
+
+class CellFunction(Protocol):
+    """A picklable callable (lo (B, d), hi (B, d)) -> B CellResults, with a fingerprint
+    that changes whenever its results could."""
+
+    fingerprint: str
+
+    def __call__(self, lo: np.ndarray, hi: np.ndarray) -> list[CellResult]: ...
+
+
+@dataclass(frozen=True)
+class ExecutorSettings:
+    """kind: "serial" (in this process), "local" (process pool), "ray". workers: pool size
+    (None = all cores). address: Ray cluster address (None = start or reuse a local one).
+    chunk_size: cells per task. cache_dir: where finished cells are kept (None = no cache)."""
+
+    kind: Literal["serial", "local", "ray"] = "local"
+    workers: int | None = None
+    address: str | None = None
+    chunk_size: int = 16
+    cache_dir: Path | None = None
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("serial", "local", "ray"):
+            raise ValueError(f"executor kind must be serial, local or ray, got {self.kind!r}")
+        if self.chunk_size < 1 or (self.workers is not None and self.workers < 1):
+            raise ValueError("executor chunk_size and workers must be >= 1")
+
+
+@dataclass(frozen=True)
+class RunReport:
+    results: list[CellResult]
+    n_cached: int
+    n_computed: int
+
+
+def cell_key(fingerprint: str, lo: np.ndarray, hi: np.ndarray) -> str:
+    """Cache key of one cell: its exact float64 bounds and the cell function's fingerprint."""
+    h = hashlib.sha256(fingerprint.encode())
+    h.update(np.ascontiguousarray(lo, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(hi, dtype=np.float64).tobytes())
+    return h.hexdigest()[:32]
+
+
+class _Cache:
+    def __init__(self, directory: Path | None, fingerprint: str, d: int) -> None:
+        self.d = d
+        self.entries: dict[str, CellResult] = {}
+        self.path = None if directory is None else Path(directory) / f"{fingerprint}.jsonl"
+        if self.path is not None and self.path.exists():
+            good, damaged = [], False
+            for line in self.path.read_text().splitlines():
+                try:
+                    obj = json.loads(line)
+                    self.entries[obj["key"]] = CellResult.from_json(obj["result"], d)
+                    good.append(line)
+                except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+                    damaged = True  # a line cut short by an interruption: that cell is redone
+            if damaged:
+                # Rewrite without it, so that the next append starts on a fresh line.
+                self.path.write_text("".join(line + "\n" for line in good))
+
+    def add(self, keys: Sequence[str], results: Sequence[CellResult]) -> None:
+        for k, r in zip(keys, results, strict=True):
+            self.entries[k] = r
+        if self.path is None:
+            return
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        lines = "".join(
+            json.dumps({"key": k, "result": r.to_json()}) + "\n"
+            for k, r in zip(keys, results, strict=True)
+        )
+        with self.path.open("a") as f:
+            f.write(lines)
+            f.flush()
+            os.fsync(f.fileno())
+
+
+def _call(fn: CellFunction, lo: np.ndarray, hi: np.ndarray) -> list[CellResult]:
+    results = fn(lo, hi)
+    if len(results) != lo.shape[0]:
+        raise RuntimeError(f"cell function returned {len(results)} results for {lo.shape[0]}")
+    return results
+
+
+def _serial(fn, chunks) -> Iterator[tuple[int, list[CellResult]]]:
+    for i, (lo, hi) in enumerate(chunks):
+        yield i, _call(fn, lo, hi)
+
+
+def _local(fn, chunks, workers: int | None) -> Iterator[tuple[int, list[CellResult]]]:
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    with ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
+        pending = {pool.submit(_call, fn, lo, hi): i for i, (lo, hi) in enumerate(chunks)}
+        try:
+            while pending:
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for future in done:
+                    yield pending.pop(future), future.result()
+        finally:
+            for future in pending:
+                future.cancel()
+
+
+def _ray(fn, chunks, address: str | None) -> Iterator[tuple[int, list[CellResult]]]:
+    import ray
+
+    started = False
+    if not ray.is_initialized():
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+        started = True
+    try:
+        remote_call = ray.remote(_call)
+        fn_ref = ray.put(fn)
+        refs = {remote_call.remote(fn_ref, lo, hi): i for i, (lo, hi) in enumerate(chunks)}
+        try:
+            while refs:
+                done, _ = ray.wait(list(refs), num_returns=1)
+                for ref in done:
+                    yield refs.pop(ref), ray.get(ref)
+        finally:
+            for ref in refs:
+                ray.cancel(ref)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def run_cells(
+    fn: CellFunction,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    settings: ExecutorSettings = ExecutorSettings(),
+    on_progress: Callable[[int, int], None] | None = None,
+) -> RunReport:
+    """Apply fn to every cell lo[i], hi[i] (N, d); results in cell order."""
+    lo = np.asarray(lo, dtype=np.float64)
+    hi = np.asarray(hi, dtype=np.float64)
+    n, d = lo.shape
+    cache = _Cache(settings.cache_dir, fn.fingerprint, d)
+    keys = [cell_key(fn.fingerprint, lo[i], hi[i]) for i in range(n)]
+    todo = np.array([i for i in range(n) if keys[i] not in cache.entries], dtype=int)
+    n_cached = n - todo.size
+    chunk_index = [
+        todo[i : i + settings.chunk_size] for i in range(0, todo.size, settings.chunk_size)
+    ]
+    chunks = [(lo[idx], hi[idx]) for idx in chunk_index]
+    if settings.kind == "serial" or len(chunks) <= 1 and settings.kind == "local":
+        stream = _serial(fn, chunks)
+    elif settings.kind == "local":
+        stream = _local(fn, chunks, settings.workers)
+    else:
+        stream = _ray(fn, chunks, settings.address)
+    from tqdm import tqdm
+
+    bar = tqdm(
+        total=n,
+        initial=n_cached,
+        unit="cell",
+        disable=not settings.progress,
+        desc="cells",
+        smoothing=0.1,
+    )
+    try:
+        for i, results in stream:
+            cache.add([keys[k] for k in chunk_index[i]], results)
+            bar.update(len(results))
+            if on_progress is not None:
+                on_progress(int(bar.n), n)
+    finally:
+        bar.close()
+        close = getattr(stream, "close", None)
+        if close is not None:
+            close()
+    return RunReport([cache.entries[k] for k in keys], n_cached, int(todo.size))

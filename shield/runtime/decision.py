@@ -1,0 +1,250 @@
+"""The shield's decision for one control period: approve, veto (verified fallback) or fail closed.
+
+Each period (DESIGN.md, issue 7):
+1. Inputs are checked: an estimate that is missing, invalid or older than the limit, or a
+   missing or stale proposal, fails closed (no verification of the proposal).
+2. The estimate's interval is aged soundly to "now" (bounded velocity and acceleration),
+   then the closed loop is verified over N steps: step 1 under the proposed command exactly,
+   steps 2..N under the policy network itself, which sees the state plus a bounded
+   observation error; the vehicle body must stay clear of every cage wall on every
+   whole-period enclosure (between sampling instants too).
+3. Verified -> approve. Otherwise each fallback candidate (configs/shield.toml) is verified as
+   a command held for N steps; the first that verifies is sent. If none does: neutral,
+   unverified, and an alarm.
+4. A decision that overruns its deadline fails closed to neutral: a late answer is no answer.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from bus.messages import Command, ShieldDecision, StateEstimate
+from shield.runtime.settings import ShieldSettings
+
+__all__ = ["DecisionInput", "Shield", "held_command_network"]
+
+NEUTRAL = np.zeros(4)
+_NO_BOXES = np.zeros((0, 8))
+
+
+@dataclass(frozen=True)
+class DecisionInput:
+    """What the shield knows at `now` (monotonic seconds): the latest estimate and proposal."""
+
+    estimate: StateEstimate | None
+    proposal: Command | None
+    now: float
+
+
+def held_command_network(command: np.ndarray, n_inputs: int = 8):
+    """A network whose output is `command` for every input (a held fallback as a controller)."""
+    from shield.reach.network import Layer, Network
+
+    command = np.asarray(command, dtype=float)
+    return Network(layers=(Layer(np.zeros((command.size, n_inputs)), command, "affine"),))
+
+
+@dataclass(frozen=True)
+class _Check:
+    verified: bool
+    reason: str
+    lower: np.ndarray  # (K, 8) whole-period boxes of steps 1..K
+    upper: np.ndarray
+
+
+_UNVERIFIED = _Check(False, "", _NO_BOXES, _NO_BOXES)
+
+
+class Shield:
+    """Verifies proposals for the BlueROV2 docking loop (stateful only in its sequence number).
+
+    network: the policy as a shield.reach Network (default: the shipped actor);
+    params / cage: the plant (default: configs/bluerov2.toml, configs/cage.toml).
+    """
+
+    def __init__(self, settings: ShieldSettings, network=None, params=None, cage=None) -> None:
+        from policy.actor import actor_network
+        from shield.plant import BlueROVDynamics, load_cage, load_vehicle
+        from shield.plant.box_check import CageCollisionCheck
+        from shield.reach.closed_loop import ReachSettings
+        from shield.reach.properties import SafeSetProperty
+
+        self.settings = settings
+        self.params = params if params is not None else load_vehicle()
+        self.cage = cage if cage is not None else load_cage()
+        self.dynamics = BlueROVDynamics(self.params)
+        self.network = network if network is not None else actor_network()
+        self.collision = SafeSetProperty(CageCollisionCheck(self.cage))
+        self.held_networks = {
+            f.name: held_command_network(np.asarray(f.command)) for f in settings.fallbacks
+        }
+        self.reach_settings = ReachSettings(
+            taylor_order=settings.taylor_order,
+            bernstein_order=settings.bernstein_order,
+            mode=settings.mode,  # type: ignore[arg-type]
+            substeps=settings.substeps,
+            search="never",
+            stop_when_unproven=True,
+        )
+        self._seq = 0
+
+    # -- verification -------------------------------------------------------------------
+    def aged_box(self, estimate: StateEstimate, now: float) -> tuple[np.ndarray, np.ndarray]:
+        """The estimate's interval widened to contain the state at `now`.
+
+        Over an age T with body speeds inside the interval and |acceleration| <= a:
+        |dx|, |dy| <= (max|u| + max|v| + a T) T; |dz| <= (max|w| + a T) T;
+        |dpsi| <= (max|r| + a_r T) T; velocities change by at most a T.
+        """
+        lo = np.asarray(estimate.lower, dtype=float)
+        hi = np.asarray(estimate.upper, dtype=float)
+        age = max(0.0, now - estimate.stamp)
+        if age == 0.0:
+            return lo, hi
+        speed = np.maximum(np.abs(lo[4:]), np.abs(hi[4:]))  # max |u|, |v|, |w|, |r|
+        accel = np.asarray(self.settings.max_acceleration, dtype=float)  # surge, sway, heave, yaw
+        a_horizontal = max(accel[0], accel[1])
+        grow = np.empty(8)
+        grow[0] = grow[1] = (speed[0] + speed[1] + a_horizontal * age) * age
+        grow[2] = (speed[2] + accel[2] * age) * age
+        grow[3] = (speed[3] + accel[3] * age) * age
+        grow[4:] = accel * age
+        # the widening itself is rounded: pad by a relative ulp-scale margin
+        grow = grow * (1 + 1e-12) + 1e-12
+        return lo - grow, hi + grow
+
+    def check(
+        self, lo: np.ndarray, hi: np.ndarray, command: np.ndarray, held: str | None = None
+    ) -> _Check:
+        """Verify N steps from the box: `command` at step 1 then the policy, or `held` fallback."""
+        from shield.reach.closed_loop import ClosedLoopProblem, reach
+        from shield.reach.verdict import Verified
+
+        network = self.held_networks[held] if held is not None else self.network
+        problem = ClosedLoopProblem(
+            dynamics=self.dynamics,
+            network=network,
+            network_inputs=tuple(range(8)),
+            initial_lo=lo,
+            initial_hi=hi,
+            control_period=self.settings.control_period_s,
+            steps=self.settings.horizon_steps,
+            observation_noise=None if held is not None else self.settings.noise_array,
+            first_control=None if held is not None else np.asarray(command, dtype=float),
+            properties=(self.collision,),
+        )
+        try:
+            result = reach(problem, self.reach_settings)
+        except (ArithmeticError, ValueError) as err:  # a failed enclosure proves nothing
+            return _Check(False, f"verification failed: {err}", _NO_BOXES, _NO_BOXES)
+        verdict = result.verdict
+        reason = "verified" if isinstance(verdict, Verified) else getattr(verdict, "reason", "")
+        if verdict.name == "violated":
+            reason = f"violated: {verdict.counterexample.property}"
+        return _Check(
+            isinstance(verdict, Verified), reason, result.period_lower, result.period_upper
+        )
+
+    # -- the decision --------------------------------------------------------------------
+    def _next_seq(self) -> int:
+        self._seq += 1
+        return self._seq - 1
+
+    def estimate_problem(self, inp: DecisionInput) -> str | None:
+        """Why the estimate cannot be acted on, or None when it can."""
+        estimate = inp.estimate
+        if estimate is None:
+            return "no state estimate"
+        if not estimate.valid:
+            return "state estimate flagged invalid"
+        if inp.now - estimate.stamp > self.settings.max_estimate_age_s:
+            return f"state estimate stale ({inp.now - estimate.stamp:.3f} s old)"
+        if not (np.all(np.isfinite(estimate.lower)) and np.all(np.isfinite(estimate.upper))):
+            return "state estimate not finite"
+        return None
+
+    def proposal_problem(self, inp: DecisionInput) -> str | None:
+        """Why the proposal cannot be acted on, or None when it can."""
+        if inp.proposal is None:
+            return "no proposal"
+        if inp.now - inp.proposal.stamp > self.settings.max_proposal_age_s:
+            return f"proposal stale ({inp.now - inp.proposal.stamp:.3f} s old)"
+        if not np.all(np.isfinite(inp.proposal.as_tuple())):
+            return "proposal not finite"
+        return None
+
+    def decide(self, inp: DecisionInput) -> ShieldDecision:
+        """One decision (see the module docstring). Never raises on bad input."""
+        started = time.perf_counter()
+        estimate_problem = self.estimate_problem(inp)
+        if estimate_problem is not None:  # nothing can be verified: neutral
+            return self._finish(
+                inp,
+                started,
+                "fail_closed",
+                f"{estimate_problem}: neutral",
+                NEUTRAL,
+                "neutral_unverified",
+                _UNVERIFIED,
+            )
+        lo, hi = self.aged_box(inp.estimate, inp.now)  # type: ignore[arg-type]
+        proposal_problem = self.proposal_problem(inp)
+        if proposal_problem is None:
+            proposal = np.asarray(inp.proposal.as_tuple(), dtype=float)  # type: ignore[union-attr]
+            outcome = self.check(lo, hi, proposal)
+            if outcome.verified:
+                return self._finish(
+                    inp, started, "approve", "proposal verified", proposal, "", outcome
+                )
+            verdict, reason = "veto", f"proposal not proven safe ({outcome.reason})"
+        else:
+            verdict, reason = "fail_closed", proposal_problem
+        for fallback in self.settings.fallbacks:
+            command = np.asarray(fallback.command, dtype=float)
+            outcome = self.check(lo, hi, command, held=fallback.name)
+            if outcome.verified:
+                return self._finish(inp, started, verdict, reason, command, fallback.name, outcome)
+        reason = f"{reason}; no fallback verified: neutral (alarm)"
+        return self._finish(
+            inp, started, verdict, reason, NEUTRAL, "neutral_unverified", _UNVERIFIED
+        )
+
+    def _finish(
+        self,
+        inp: DecisionInput,
+        started: float,
+        verdict: str,
+        reason: str,
+        command: np.ndarray,
+        fallback: str,
+        outcome: _Check,
+    ) -> ShieldDecision:
+        compute_ms = (time.perf_counter() - started) * 1e3
+        if compute_ms > self.settings.deadline_ms and outcome.verified:
+            verdict, fallback, command, outcome = (
+                "fail_closed",
+                "neutral_unverified",
+                NEUTRAL,
+                _UNVERIFIED,
+            )
+            reason = f"deadline overrun ({compute_ms:.1f} ms > {self.settings.deadline_ms} ms)"
+        source = "shield" if verdict == "approve" else f"fallback:{fallback}"
+        sent = Command.from_values(command, stamp=inp.now, seq=self._seq, source=source)
+        return ShieldDecision(
+            stamp=inp.now,
+            seq=self._next_seq(),
+            verdict=verdict,
+            reason=reason,
+            proposed=inp.proposal,
+            sent=sent,
+            fallback=fallback,
+            verified=outcome.verified,
+            reach_lower=outcome.lower,
+            reach_upper=outcome.upper,
+            compute_ms=compute_ms,
+            estimate_seq=inp.estimate.seq if inp.estimate is not None else -1,
+            proposal_seq=inp.proposal.seq if inp.proposal is not None else -1,
+        )

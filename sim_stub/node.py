@@ -1,0 +1,66 @@
+"""The sim node: the SITL stub on MAVLink plus its ground truth on the bus.
+
+`rovshield node sim --config configs/sim.toml`. Runs the stub (sim_stub/mavlink_endpoint.py)
+and publishes SimTruth on sim/truth at `node.truth_rate_hz` (default 10 Hz, wall clock) and
+once on sim/collision whenever a collision with the cage starts (tests' ground truth).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from bus import keys
+from bus.messages import SimTruth
+from bus.node import NodeConfig, run_node
+
+__all__ = ["main", "truth_message"]
+
+
+def truth_message(sim, now: float, seq: int) -> SimTruth:
+    """SimTruth of a VehicleSim now (pure)."""
+    return SimTruth(
+        stamp=now,
+        seq=seq,
+        state=tuple(float(v) for v in sim.state),
+        collided=bool(sim.collided),
+        docked=bool(sim.docked),
+        sim_time_s=float(sim.time_s),
+    )
+
+
+def main(config: NodeConfig) -> int:
+    """Run the stub and publish its truth until SIGTERM/SIGINT."""
+    from bus.config import ConfigError
+    from sim_stub.mavlink_endpoint import SimServer
+    from sim_stub.sim_settings import load_sim_settings
+    from sim_stub.vehicle_sim import VehicleSim, load_plant_model
+
+    try:
+        settings = load_sim_settings(config.config_path or None)
+        table = config.settings.get("node", {}) if config.settings else {}
+        rate = float(table.get("truth_rate_hz", 10.0))
+        if not 0.5 <= rate <= 100.0:
+            raise ValueError(f"key 'node.truth_rate_hz': {rate} is outside [0.5, 100]")
+    except (ValueError, TypeError) as err:
+        raise ConfigError(f"{config.config_path or 'configs/sim.toml'}: {err}") from err
+    with run_node(config) as node:
+        truth = node.publisher(keys.SIM_TRUTH, SimTruth)
+        collisions = node.publisher(keys.SIM_COLLISION, SimTruth)
+
+        def on_collision(sim) -> None:
+            collisions.put(truth_message(sim, time.monotonic(), collisions.next_seq()))
+
+        sim = VehicleSim(settings, load_plant_model())
+        server = SimServer(settings, sim, on_collision=on_collision)
+        thread = threading.Thread(target=server.serve_forever, name="sim-mavlink", daemon=True)
+        thread.start()
+        try:
+            while node.sleep(1.0 / rate) and thread.is_alive():
+                node.tick()
+                truth.put(truth_message(sim, time.monotonic(), truth.next_seq()))
+                node.metrics.update({k: float(v) for k, v in server.counters().items()})
+        finally:
+            server.stop()
+            thread.join(timeout=2.0)
+    return 0

@@ -1,0 +1,41 @@
+"""Coverage of the observation interval along simulated docking runs, and the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from perception.config import load_effects, load_perception
+from perception.evaluation import evaluate
+from shield.cli import main
+
+
+def test_interval_covers_the_truth_along_docking_runs() -> None:
+    settings = load_perception()
+    report = evaluate(settings, load_effects(), frames=240, seed=123, steps_per_run=80).as_json()
+    assert report["frames"] == 240
+    assert report["detected"] >= 150  # the marker is seen over most of each approach
+    assert report["valid"] >= report["detected"]
+    coverage = report["coverage"]
+    # 240 frames cannot show 99.9 %, but with the target met a miss here is a 1-in-4 event at
+    # worst; the full figure (thousands of frames) is in benchmarks/results/perception.md.
+    assert coverage["joint"] >= 0.99
+    assert all(value >= coverage["joint"] for value in coverage["per_state"].values())
+    assert report["position_error_median_m"] < 0.03
+    assert report["yaw_error_median_deg"] < 2.0
+
+
+def test_cli_json_reports_the_contract_fields(capsys) -> None:
+    assert main(["perception-eval", "--frames", "30", "--seed", "4", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["frames"] == 30
+    assert set(out) >= {"frames", "detected", "position_error_median_m", "yaw_error_median_deg"}
+    assert set(out["coverage"]) == {"target", "joint", "per_state"}
+    assert list(out["coverage"]["per_state"]) == ["x", "y", "z", "psi", "u", "v", "w", "r"]
+
+
+@pytest.mark.parametrize("argv", [["--frames", "0"], ["--seed", "-1"], ["--cage-config", "/nope"]])
+def test_cli_bad_input_exits_2(argv, capsys) -> None:
+    assert main(["perception-eval", *argv]) == 2
+    assert capsys.readouterr().err.startswith("perception-eval:")

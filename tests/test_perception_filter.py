@@ -1,0 +1,99 @@
+"""Kalman filter consistency, interval widening while the marker is lost, and the timeout."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy.stats import chi2
+
+from perception.config import load_perception
+from perception.filter import DockingKalman
+from perception.interval import observation_interval
+
+SETTINGS = load_perception()
+
+
+def test_filter_is_consistent_on_a_constant_velocity_truth() -> None:
+    """Average NEES of the pose over many runs sits inside its chi-square band."""
+    rng = np.random.default_rng(0)
+    sigma = np.array([0.01, 0.02, 0.005, 0.01])
+    runs, steps, dt = 40, 40, 0.1
+    nees = []
+    for _ in range(runs):
+        kf = DockingKalman(SETTINGS.filter)
+        position = np.array([-2.0, 0.1, 0.0, 0.1])
+        rate = np.array([0.2, -0.02, 0.01, -0.01])
+        for k in range(steps):
+            truth = position + rate * k * dt
+            assert kf.update(truth + sigma * rng.standard_normal(4), sigma, k * dt) is None
+        error = kf.snapshot.mean[:4] - truth
+        nees.append(error @ np.linalg.solve(kf.snapshot.covariance[:4, :4], error))
+    mean_nees = float(np.mean(nees))
+    # With white process noise sized from the max acceleration, and a truth that does not
+    # accelerate, the filter may only be conservative (NEES below 4), never overconfident.
+    upper = chi2.ppf(0.999, 4 * runs) / runs
+    assert mean_nees < upper
+    assert mean_nees > 0.2
+
+
+def test_gate_drops_an_outlier_then_restarts_after_a_run_of_them() -> None:
+    kf = DockingKalman(SETTINGS.filter)
+    sigma = np.full(4, 0.01)
+    for k in range(10):
+        kf.update(np.array([-1.0, 0.0, 0.0, 0.0]), sigma, 0.1 * k)
+    outlier = np.array([-1.0, 0.8, 0.0, 0.0])
+    reasons = [kf.update(outlier, sigma, 1.0 + 0.1 * i) for i in range(3)]
+    assert reasons[0] is not None and "gated" in reasons[0]
+    assert reasons[1] is not None
+    assert reasons[2] is None  # the third in a row restarts the filter there
+    assert abs(kf.snapshot.mean[1] - 0.8) < 1e-9 and kf.snapshot.updates == 1
+
+
+def test_interval_widens_while_lost_and_is_invalid_past_the_timeout() -> None:
+    kf = DockingKalman(SETTINGS.filter)
+    sigma = np.full(4, 0.01)
+    for k in range(20):
+        kf.update(np.array([-1.0 + 0.01 * k, 0.0, 0.0, 0.0]), sigma, 0.1 * k)
+    last = kf.snapshot.stamp
+    widths = []
+    for age in (0.0, 0.2, 0.5, 1.0, SETTINGS.interval.timeout_s - 0.01):
+        estimate = observation_interval(kf.snapshot, last + age, SETTINGS.filter, SETTINGS.interval)
+        assert estimate.valid and abs(estimate.age_s - age) < 1e-12
+        widths.append(estimate.upper - estimate.lower)
+    widths = np.array(widths)
+    assert np.all(np.diff(widths[:, :4], axis=0) > 0)
+    # Rates grow too, until they reach the vehicle's speed limits.
+    assert np.all(np.diff(widths[:, 4:], axis=0) >= 0)
+    # At least the worst-case acceleration term a t^2 (both sides: a t^2 / 2 each).
+    a = SETTINGS.filter.max_accel_m_s2[0]
+    assert widths[3, 0] - widths[0, 0] >= a * 1.0**2 - 1e-9
+    late = observation_interval(
+        kf.snapshot, last + SETTINGS.interval.timeout_s + 0.01, SETTINGS.filter, SETTINGS.interval
+    )
+    assert not late.valid and "lost" in late.reason
+
+
+def test_lost_interval_holds_a_worst_case_accelerating_truth() -> None:
+    """A truth that accelerates at the limit after the last detection stays in the box."""
+    settings = dataclasses.replace(SETTINGS.filter)
+    kf = DockingKalman(settings)
+    rng = np.random.default_rng(2)
+    sigma = np.array([0.005, 0.005, 0.005, 0.005])
+    rate = np.array([0.1, 0.0, 0.0, 0.0])
+    for k in range(30):
+        truth = np.array([-1.0, 0.0, 0.0, 0.0]) + rate * 0.1 * k
+        kf.update(truth + sigma * rng.standard_normal(4), sigma, 0.1 * k)
+    t0 = kf.snapshot.stamp
+    accel = np.array([*settings.max_accel_m_s2, settings.max_yaw_accel_rad_s2])
+    for sign in (-1.0, 1.0):
+        for age in np.linspace(0.1, SETTINGS.interval.timeout_s, 8):
+            position = truth + rate * age + sign * 0.5 * accel * age**2
+            velocity = rate + sign * accel * age
+            velocity[:3] = np.clip(velocity[:3], -settings.max_speed_m_s, settings.max_speed_m_s)
+            limit = settings.max_yaw_rate_rad_s
+            velocity[3] = np.clip(velocity[3], -limit, limit)
+            state = np.concatenate([position, velocity])  # psi ~ 0: body = cage rates
+            state[4:6] = velocity[:2]
+            estimate = observation_interval(kf.snapshot, t0 + age, settings, SETTINGS.interval)
+            assert estimate.contains(state).all(), (age, sign)

@@ -1,0 +1,89 @@
+"""Bernstein fits of ReLU/tanh/sigmoid: the error interval holds on dense samples."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from shield.reach.bernstein import bernstein_fit, bernstein_relu, evaluate_fit
+from shield.reach.network import apply_activation
+
+ACTS = ("relu", "tanh", "sigmoid")
+
+
+def _dense_error(fit, activation: str, a: np.ndarray, b: np.ndarray, n: int = 4001):
+    s = np.linspace(0.0, 1.0, n)
+    y = a[:, None] + (b - a)[:, None] * s[None, :]
+    y[:, -1] = b  # hit the end exactly
+    return apply_activation(activation, y) - evaluate_fit(fit, y)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    activation=st.sampled_from(ACTS),
+    order=st.integers(1, 10),
+    variable=st.sampled_from(("t", "y")),
+    centre=st.floats(-8.0, 8.0),
+    widths=st.lists(st.floats(0.0, 12.0), min_size=1, max_size=8),
+)
+def test_error_interval_contains_dense_samples(activation, order, variable, centre, widths):
+    widths = np.array(widths)
+    a = centre - widths * np.linspace(0.1, 0.9, widths.size)
+    b = a + widths
+    fit = bernstein_fit(activation, a, b, order, variable=variable)
+    error = _dense_error(fit, activation, a, b)
+    assert np.all(np.isfinite(fit.err_lo)) and np.all(np.isfinite(fit.err_hi))
+    assert np.all(fit.err_lo <= 0.0) and np.all(fit.err_hi >= 0.0)
+    assert np.all(error.min(axis=1) >= fit.err_lo)
+    assert np.all(error.max(axis=1) <= fit.err_hi)
+
+
+@pytest.mark.parametrize("activation", ACTS)
+def test_bounds_are_close_to_the_true_error(activation: str) -> None:
+    """Sound is not enough: the bound should be within a few percent of the sampled error."""
+    rng = np.random.default_rng(1)
+    a = -rng.uniform(0.05, 4.0, 500)
+    b = rng.uniform(0.05, 4.0, 500)
+    fit = bernstein_fit(activation, a, b, 4)
+    error = _dense_error(fit, activation, a, b)
+    true_width = error.max(axis=1) - error.min(axis=1)
+    ratio = (fit.err_hi - fit.err_lo) / true_width
+    assert np.median(ratio) < 1.1
+    assert np.all(ratio >= 1.0)
+
+
+def test_relu_fit_is_exactly_bernstein_of_order_one_chord() -> None:
+    """Order 1 is the chord: relu(y) - chord(y) in [-(-a b / (b - a)), 0]."""
+    a, b = np.array([-1.0, -3.0]), np.array([3.0, 1.0])
+    fit = bernstein_relu(a, b, 1, variable="y")
+    np.testing.assert_allclose(fit.coeffs[:, 1], b / (b - a), rtol=1e-15)
+    np.testing.assert_allclose(-fit.err_lo, -a * b / (b - a), rtol=1e-12)
+    assert np.all(fit.err_hi < 1e-12)
+
+
+@pytest.mark.parametrize("activation", ACTS)
+def test_tighter_than_the_paper_rule(activation: str) -> None:
+    """The paper's eq. BernErr adds (b - a)/m to the sampled error; our rigorous bound, which
+    uses the error's derivative instead, is far smaller at m = 100 samples."""
+    rng = np.random.default_rng(2)
+    a = -rng.uniform(0.1, 3.0, 200)
+    b = rng.uniform(0.1, 3.0, 200)
+    fit = bernstein_fit(activation, a, b, 4)
+    m = 100
+    samples = a[:, None] + (b - a)[:, None] * (np.arange(m) + 0.5) / m
+    sampled = np.abs(apply_activation(activation, samples) - evaluate_fit(fit, samples))
+    paper_bound = sampled.max(axis=1) + (b - a) / m
+    assert np.all(fit.error < paper_bound)
+
+
+def test_invalid_arguments() -> None:
+    with pytest.raises(ValueError, match="a <= b"):
+        bernstein_fit("relu", np.array([1.0]), np.array([0.0]), 3)
+    with pytest.raises(ValueError, match="order"):
+        bernstein_fit("relu", np.array([0.0]), np.array([1.0]), 0)
+    with pytest.raises(ValueError, match="finite"):
+        bernstein_fit("tanh", np.array([np.nan]), np.array([1.0]), 3)
+    with pytest.raises(ValueError, match="no Bernstein fit"):
+        bernstein_fit("affine", np.array([0.0]), np.array([1.0]), 3)

@@ -1,0 +1,111 @@
+"""`rovshield reliability` on a small generated log set (reference system, known answer)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from shield.cli import main
+from shield.reliability.logs import MissionRecord, write_mission_log
+
+REFERENCE = "shield.reliability.reference:threshold_system"
+
+
+def _log_set(tmp_path, n_files=3, per_file=40):
+    rng = np.random.default_rng(11)
+    paths = []
+    for f in range(n_files):
+        records = []
+        for i in range(per_file):
+            state = np.zeros(8)
+            state[0] = rng.normal(0.0, 0.2)
+            state[1] = rng.normal(0.0, 0.1)
+            outcome = "collision" if state[0] > 0.3 else "docked"
+            records.append(MissionRecord(f"f{f}-{i}", state.tolist(), outcome, i * 10**11))
+        path = tmp_path / f"flight{f}.mcap"
+        write_mission_log(path, records)
+        paths.append(path)
+    bad = tmp_path / "broken.mcap"
+    bad.write_bytes(paths[0].read_bytes()[:300])
+    return paths, bad
+
+
+def test_json_summary_report_and_resume(tmp_path, capsys):
+    paths, bad = _log_set(tmp_path)
+    out = tmp_path / "report"
+    argv = [
+        "reliability",
+        *map(str, paths),
+        str(bad),
+        "--out",
+        str(out),
+        "--radius",
+        "0.06,0.06,0,0,0,0,0,0",
+        "--mc-samples",
+        "2000",
+        "--system",
+        REFERENCE,
+        "--executor",
+        "serial",
+        "--bootstrap",
+        "50",
+        "--no-progress",
+        "--json",
+    ]
+    assert main(argv) == 0
+    captured = capsys.readouterr()
+    summary = json.loads(captured.out)
+    assert set(summary) == {
+        "missions",
+        "cells",
+        "pfd",
+        "pfd_upper",
+        "mc_samples",
+        "mc_pfd",
+        "mc_pfd_upper",
+    }
+    assert summary["missions"] == 120 and summary["cells"] == 120
+    assert summary["mc_samples"] == 2000
+    assert 0.0 < summary["mc_pfd"] < summary["pfd"] <= summary["pfd_upper"] <= 1.0
+    assert "broken.mcap" in captured.err and "truncated" in captured.err
+    report = (out / "report.md").read_text()
+    assert "reliability = 1 - pfd" in report and "broken.mcap" in report
+    for png in ("op_kl.png", "cells.png", "pfd.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    details = json.loads((out / "summary.json").read_text())
+    assert details["cells_cached"] == 0 and details["conservative_vs_monte_carlo"]
+    assert details["kl"][0]["n"] == 100
+    # Run again: every cell comes from the cache and the figures are the same.
+    assert main(argv) == 0
+    again = json.loads(capsys.readouterr().out)
+    assert again == summary
+    assert json.loads((out / "summary.json").read_text())["cells_cached"] == 120
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--radius", "wide"], "--radius"),
+        (["--radius", "1,2"], "--radius"),
+        (["--grid", "0"], "--grid"),
+        (["--address", "127.0.0.1:6379"], "--address"),
+        (["--system", "nowhere:thing"], "--system"),
+        (["--bandwidth", "huge"], "--bandwidth"),
+    ],
+)
+def test_bad_arguments_exit_2_with_a_message(tmp_path, capsys, extra, message):
+    paths, _ = _log_set(tmp_path, n_files=1, per_file=5)
+    code = main(
+        ["reliability", str(paths[0]), "--out", str(tmp_path / "o"), "--system", REFERENCE, *extra]
+    )
+    captured = capsys.readouterr()
+    assert code == 2 and message in captured.err and captured.out == ""
+
+
+def test_no_usable_missions_exit_2(tmp_path, capsys):
+    (tmp_path / "x.mcap").write_text("not a log")
+    code = main(["reliability", str(tmp_path / "x.mcap"), "--system", REFERENCE, "--json"])
+    captured = capsys.readouterr()
+    assert code == 2 and "need at least 2" in captured.err and "not an MCAP" in captured.err
