@@ -41,7 +41,14 @@ from bus.session import open_session
 if TYPE_CHECKING:
     import zenoh
 
-__all__ = ["HEARTBEAT_PERIOD_S", "Node", "NodeConfig", "load_node_config", "run_node"]
+__all__ = [
+    "HEARTBEAT_PERIOD_S",
+    "Node",
+    "NodeConfig",
+    "install_early_stop_handlers",
+    "load_node_config",
+    "run_node",
+]
 
 T = TypeVar("T")
 HEARTBEAT_PERIOD_S = 1.0
@@ -207,8 +214,25 @@ class Node:
                 endpoint.close()
 
 
+# Set by a SIGTERM/SIGINT that arrives before run_node installed its handlers (while the
+# process is still importing or loading its config): run_node then stops at once, cleanly.
+_EARLY_STOP = threading.Event()
+
+
+def install_early_stop_handlers() -> None:
+    """Make SIGTERM/SIGINT during start-up a clean stop (call first thing in a node process)."""
+
+    def handler(_signum: int, _frame: object) -> None:
+        _EARLY_STOP.set()
+
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, handler)
+
+
 @contextlib.contextmanager
 def _signals_stop(node: Node) -> Iterator[None]:
+    if _EARLY_STOP.is_set():
+        node.stop()
     if threading.current_thread() is not threading.main_thread():
         yield  # signal handlers can only be installed from the main thread (e.g. in tests)
         return

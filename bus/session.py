@@ -111,6 +111,7 @@ def client_config(bus: BusConfig, user: str) -> dict[str, Any]:
 def _open(config: dict[str, Any]) -> zenoh.Session:
     import zenoh
 
+    zenoh.try_init_log_from_env()  # RUST_LOG=zenoh=debug shows zenoh's own log on stderr
     return zenoh.open(zenoh.Config.from_json5(json.dumps(config)))
 
 

@@ -8,8 +8,8 @@ Server side (the stub):
     tcpin:HOST:PORT    listen; any number of clients; reconnects are accepted
     udpin:HOST:PORT    as above
     udpout:HOST:PORT   like ArduSub SITL's udpclient
-Serial ports (serial:/dev/ttyACM0:115200 or /dev/...) need pyserial, which rovshield does not
-ship; opening one gives a clear TransportError.
+Serial ports (driver side): /dev/ttyACM0 (115200 baud), /dev/ttyACM0:921600, /dev/ttyACM0,921600
+or serial:/dev/ttyACM0:921600 (POSIX termios, drivers/mavlink_serial.py; no pyserial needed).
 
 Every transport gives `recv(timeout_s) -> [(peer, bytes)]`, `send(bytes)` (to every peer),
 `close()`. A peer is an opaque hashable; a closed TCP stream raises LinkDownError on the client.
@@ -63,11 +63,10 @@ def parse_endpoint(url: str) -> Endpoint:
     """Split a pymavlink-style connection string; raise TransportError saying what is wrong."""
     if not isinstance(url, str) or not url:
         raise TransportError(f"connection string must be a non-empty string, got {url!r}")
-    if url.startswith("/dev/") or url.startswith("serial:") or url.upper().startswith("COM"):
-        raise TransportError(
-            f"{url!r}: serial ports need pyserial, which is not installed; "
-            "use a MAVLink router (BlueOS: tcp:127.0.0.1:5777) or udpin:/udpout:"
-        )
+    if url.startswith("/dev/") or url.startswith("serial:"):
+        return _parse_serial(url)
+    if url.upper().startswith("COM"):
+        raise TransportError(f"{url!r}: Windows serial ports are not supported")
     parts = url.split(":")
     if len(parts) != 3 or parts[0] not in _SCHEMES:
         raise TransportError(
@@ -85,6 +84,27 @@ def parse_endpoint(url: str) -> Endpoint:
     if not host:
         raise TransportError(f"{url!r}: empty host")
     return Endpoint(scheme, host, port)
+
+
+def _parse_serial(url: str) -> Endpoint:
+    """/dev/ttyACM0, /dev/ttyACM0:921600, /dev/ttyACM0,921600 or serial:/dev/ttyACM0:921600."""
+    from drivers.mavlink_serial import BAUD_RATES
+
+    path = url.removeprefix("serial:")
+    baud_text = ""
+    for separator in (",", ":"):
+        if separator in path:
+            path, baud_text = path.rsplit(separator, 1)
+            break
+    try:
+        baud = int(baud_text) if baud_text else 115200
+    except ValueError as err:
+        raise TransportError(f"{url!r}: baud rate {baud_text!r} is not an integer") from err
+    if baud not in BAUD_RATES:
+        raise TransportError(f"{url!r}: baud rate {baud} is not one of {BAUD_RATES}")
+    if not path.startswith("/dev/"):
+        raise TransportError(f"{url!r}: a serial device path starts with /dev/")
+    return Endpoint("serial", path, baud)
 
 
 class Transport(Protocol):
@@ -294,6 +314,10 @@ def open_client(url: str, connect_timeout_s: float = 2.0) -> Transport:
         return _TcpClient(endpoint, connect_timeout_s)
     if endpoint.scheme in ("udpin", "udpout"):
         return _Udp(endpoint)
+    if endpoint.scheme == "serial":
+        from drivers.mavlink_serial import SerialTransport
+
+        return SerialTransport(endpoint)
     raise TransportError(f"{url!r}: a vehicle client cannot use {endpoint.scheme}:")
 
 

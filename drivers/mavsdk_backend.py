@@ -23,7 +23,7 @@ import threading
 import time
 from typing import Any
 
-from drivers.command_gate import CommandGate
+from drivers.driver_core import DriverCore
 from drivers.manual_control import NEUTRAL_MANUAL_CONTROL, ManualControl, command_to_manual_control
 from drivers.mavlink_driver import (
     CommandRefusedError,
@@ -33,26 +33,18 @@ from drivers.mavlink_driver import (
 )
 from drivers.mavlink_transport import parse_endpoint
 from drivers.mavlink_wire import GCS_COMPONENT_ID, GCS_SYSTEM_ID, message_interval_params
-from drivers.telemetry import (
-    CommandAck,
-    StatusText,
-    TelemetrySnapshot,
-    VehicleHeartbeat,
-    decode_message,
-    mode_number,
-    slot_of,
-)
+from drivers.telemetry import CommandAck, decode_message, mode_number
 
 __all__ = ["MavsdkDriver", "mavsdk_url"]
 
 _LOG = logging.getLogger("rovshield.driver.mavsdk")
-_MAV_AUTOPILOT_INVALID = 8
-_MAX_STATUS_TEXTS = 50
 
 
 def mavsdk_url(connection: str) -> str:
     """pymavlink-style connection string -> MAVSDK's (tcp:H:P -> tcpout://H:P, ...)."""
     endpoint = parse_endpoint(connection)
+    if endpoint.scheme == "serial":  # serial:///dev/ttyACM0:115200
+        return f"serial://{endpoint.host}:{endpoint.port}"
     scheme = {"tcp": "tcpout", "udpin": "udpin", "udpout": "udpout"}.get(endpoint.scheme)
     if scheme is None:
         raise DriverError(f"{connection!r}: the mavsdk backend cannot use {endpoint.scheme}:")
@@ -86,7 +78,7 @@ class _JsonMessage:
             raise AttributeError(name) from None
 
 
-class MavsdkDriver:
+class MavsdkDriver(DriverCore):
     """ArduSub driver over mavsdk 4.x (see module docstring)."""
 
     def __init__(self, settings: DriverSettings) -> None:
@@ -95,26 +87,14 @@ class MavsdkDriver:
                 "the mavsdk backend does not support MAVLink 2 signing; "
                 'use backend = "pymavlink" with signing_key_file'
             )
-        self.settings = settings
+        super().__init__(settings)
         self._url = mavsdk_url(settings.connection)
-        self.gate = CommandGate(settings.deadman_timeout_s)
-        self._state = threading.Condition()
         self._send_lock = threading.Lock()
-        self._snapshot = TelemetrySnapshot()
-        self._vehicle_heard_at: float | None = None
-        self._link_up = False
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._mavsdk: Any = None
         self._direct: Any = None
-        self._counters: dict[str, Any] = {
-            "manual_control_sent": 0,
-            "manual_control_neutral": 0,
-            "link_losses": 0,
-            "messages_received": 0,
-            "last_sent_manual_control": None,
-            "last_neutral_reason": None,
-        }
+        self._counters["messages_received"] = 0
 
     # -- lifecycle -------------------------------------------------------------------------
 
@@ -158,37 +138,6 @@ class MavsdkDriver:
 
     # -- public API ------------------------------------------------------------------------
 
-    def submit_command(
-        self, surge: float, sway: float, heave: float, yaw: float, stamp: float | None = None
-    ) -> str | None:
-        now = time.monotonic()
-        reason = self.gate.submit(surge, sway, heave, yaw, now if stamp is None else stamp, now)
-        if reason is not None:
-            _LOG.warning("rejected command (neutral instead): %s", reason)
-        if self._direct is not None:
-            # Forward at once (or neutral at once for a rejected command) instead of waiting
-            # up to one control period; the periodic sends go on as well.
-            self._send_manual_control(time.monotonic())
-        return reason
-
-    @property
-    def link_up(self) -> bool:
-        with self._state:
-            return self._link_up
-
-    def wait_heartbeat(self, timeout_s: float) -> VehicleHeartbeat:
-        deadline = time.monotonic() + timeout_s
-        with self._state:
-            while not (self._link_up and self._snapshot.heartbeat is not None):
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    raise DriverError(
-                        f"no heartbeat from vehicle {self.settings.target_system} on "
-                        f"{self._url} within {timeout_s:.1f} s (mavsdk)"
-                    )
-                self._state.wait(remaining)
-            return self._snapshot.heartbeat
-
     def arm(self) -> None:
         self._command_long("arm", 400, (1.0,))
 
@@ -198,17 +147,11 @@ class MavsdkDriver:
     def set_mode(self, mode: str | int) -> None:
         self._command_long(f"set mode {mode}", 176, (1.0, float(mode_number(mode))))
 
-    def telemetry(self) -> TelemetrySnapshot:
-        with self._state:
-            return self._snapshot.copy()
+    def _can_send(self) -> bool:
+        return self._direct is not None
 
-    def stats(self) -> dict[str, object]:
-        with self._state:
-            out = dict(self._counters)
-            out["link_up"] = self._link_up
-        out["commands_rejected"] = self.gate.rejected
-        out["last_command_rejection"] = self.gate.last_rejection
-        return out
+    def _describe_link(self) -> str:
+        return f"{self._url} (mavsdk)"
 
     # -- commands --------------------------------------------------------------------------
 
@@ -293,29 +236,10 @@ class MavsdkDriver:
             item = decode_message(wrapped, stamp, s.surface_pressure_pa, s.fluid_density_kg_m3)
         except (AttributeError, TypeError, ValueError):
             return
-        if item is None:
-            return
-        with self._state:
-            self._counters["messages_received"] += 1
-            if isinstance(item, VehicleHeartbeat):
-                if item.autopilot == _MAV_AUTOPILOT_INVALID or message.component_id != 1:
-                    return
-                came_up = not self._link_up
-                self._link_up = True
-                self._vehicle_heard_at = stamp
-                self._snapshot.heartbeat = item
-            elif isinstance(item, StatusText):
-                came_up = False
-                self._snapshot.status_texts.append(item)
-                del self._snapshot.status_texts[:-_MAX_STATUS_TEXTS]
-            elif isinstance(item, CommandAck):
-                return
-            else:
-                came_up = False
-                setattr(self._snapshot, slot_of(item), item)
-            self._state.notify_all()
-        if came_up:
-            self.gate.require_fresh_after(stamp)
+        if item is None or isinstance(item, CommandAck):
+            return  # MAVSDK matches the acks of its own send_command
+        self._bump("messages_received")
+        if self._store(item, message.component_id):
             threading.Thread(target=self._request_telemetry, daemon=True).start()
 
     def _request_telemetry(self) -> None:
@@ -327,17 +251,9 @@ class MavsdkDriver:
                 _LOG.warning("%s", err)
 
     def _watch_link(self, now: float) -> None:
-        with self._state:
-            heard, up = self._vehicle_heard_at, self._link_up
-            if up and heard is not None and now - heard > self.settings.link_timeout_s:
-                self._link_up = False
-                self._counters["link_losses"] += 1
-                lost = True
-            else:
-                lost = False
-        if lost:
-            _LOG.warning("link to %s lost (no vehicle heartbeat)", self._url)
-            self.gate.require_fresh_after(now)
+        reason = self._check_link(now)
+        if reason is not None:
+            self._mark_link_lost(reason)  # MAVSDK reconnects the transport itself
 
     def _send_manual_control(self, now: float) -> None:
         # Gate read and send under one lock (caller's immediate send vs. the periodic one).
@@ -345,15 +261,7 @@ class MavsdkDriver:
             output = self.gate.output(max(now, time.monotonic()))
             axes = command_to_manual_control(output.command)
             self._send_manual_control_axes(axes)
-        with self._state:
-            self._counters["manual_control_sent"] += 1
-            self._counters["last_sent_manual_control"] = (axes.x, axes.y, axes.z, axes.r)
-            self._counters["last_sent_command"] = output.command.as_tuple()
-            self._counters["last_command_age_s"] = output.age_s
-            self._counters["deadman_neutral"] = output.is_neutral
-            if output.is_neutral:
-                self._counters["manual_control_neutral"] += 1
-                self._counters["last_neutral_reason"] = output.reason
+            self._record_sent(output, axes)
 
     def _send_manual_control_axes(self, axes: ManualControl) -> None:
         from mavsdk.plugins.mavlink_direct import MavlinkDirectError, MavlinkMessage
@@ -374,8 +282,25 @@ class MavsdkDriver:
             _LOG.warning("MANUAL_CONTROL not sent: %s", err)
 
 
+_LOG_REPEAT_S = 5.0
+_last_logged: dict[str, tuple[float, int]] = {}
+_log_lock = threading.Lock()
+
+
 def _forward_mavsdk_log(level: Any, message: str, file: str | None, line: int) -> bool:
-    """MAVSDK log lines -> Python logging (True: suppress MAVSDK's own stdout print)."""
+    """MAVSDK log lines -> Python logging (True: suppress MAVSDK's own stdout print).
+
+    A line repeated within 5 s is counted, not logged (MAVSDK reports every failed send while
+    a link is down, 20 times a second).
+    """
+    now = time.monotonic()
+    with _log_lock:
+        last, repeats = _last_logged.get(message, (-_LOG_REPEAT_S, 0))
+        if now - last < _LOG_REPEAT_S:
+            _last_logged[message] = (last, repeats + 1)
+            return True
+        _last_logged[message] = (now, 0)
     python_level = {0: logging.DEBUG, 1: logging.INFO, 2: logging.WARNING, 3: logging.ERROR}
-    _LOG.log(python_level.get(int(level), logging.INFO), "%s", message)
+    more = f" (+{repeats} repeats)" if repeats else ""
+    _LOG.log(python_level.get(int(level), logging.INFO), "%s%s", message, more)
     return True

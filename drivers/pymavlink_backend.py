@@ -18,18 +18,13 @@ import threading
 import time
 from typing import Any
 
-from drivers.command_gate import CommandGate
+from drivers.driver_core import DriverCore
 from drivers.manual_control import (
     NEUTRAL_MANUAL_CONTROL,
     ManualControl,
     command_to_manual_control,
 )
-from drivers.mavlink_driver import (
-    CommandRefusedError,
-    CommandTimeoutError,
-    DriverError,
-    DriverSettings,
-)
+from drivers.mavlink_driver import CommandRefusedError, CommandTimeoutError, DriverSettings
 from drivers.mavlink_transport import LinkDownError, Transport, TransportError, open_client
 from drivers.mavlink_wire import (
     GCS_COMPONENT_ID,
@@ -39,15 +34,7 @@ from drivers.mavlink_wire import (
     load_signing_key,
     message_interval_params,
 )
-from drivers.telemetry import (
-    CommandAck,
-    StatusText,
-    TelemetrySnapshot,
-    VehicleHeartbeat,
-    decode_message,
-    mode_number,
-    slot_of,
-)
+from drivers.telemetry import decode_message, mode_number
 
 __all__ = ["PymavlinkDriver"]
 
@@ -63,41 +50,24 @@ _MAV_CMD_SET_MESSAGE_INTERVAL = 511
 _MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 _MAV_RESULT_ACCEPTED = 0
 _MAV_RESULT_IN_PROGRESS = 5
-_MAX_STATUS_TEXTS = 50
 
 
-class PymavlinkDriver:
+class PymavlinkDriver(DriverCore):
     """ArduSub driver over pymavlink framing and our own sockets (see module docstring)."""
 
     def __init__(self, settings: DriverSettings) -> None:
-        self.settings = settings
+        super().__init__(settings)
         self._key = (
             load_signing_key(settings.signing_key_file) if settings.signing_key_file else None
         )
-        self.gate = CommandGate(settings.deadman_timeout_s)
         self._codec = MavlinkCodec(GCS_SYSTEM_ID, GCS_COMPONENT_ID, self._key)
         self._parser: MavlinkCodec | None = None
         self._transport: Transport | None = None
         self._io_lock = threading.RLock()  # reentrant: _send_manual_control holds it
-        self._state = threading.Condition()
-        self._snapshot = TelemetrySnapshot()
-        self._acks: dict[int, CommandAck] = {}
-        self._vehicle_heard_at: float | None = None
-        self._link_up = False
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._retired_counters = ParseCounters()
-        self._counters: dict[str, Any] = {
-            "manual_control_sent": 0,
-            "manual_control_neutral": 0,
-            "heartbeats_sent": 0,
-            "link_losses": 0,
-            "connects": 0,
-            "connect_failures": 0,
-            "last_sent_manual_control": None,
-            "last_neutral_reason": None,
-            "last_link_error": None,
-        }
+        self._counters.update(heartbeats_sent=0, connects=0, connect_failures=0)
 
     # -- lifecycle -------------------------------------------------------------------------
 
@@ -129,37 +99,6 @@ class PymavlinkDriver:
 
     # -- public API ------------------------------------------------------------------------
 
-    def submit_command(
-        self, surge: float, sway: float, heave: float, yaw: float, stamp: float | None = None
-    ) -> str | None:
-        now = time.monotonic()
-        reason = self.gate.submit(surge, sway, heave, yaw, now if stamp is None else stamp, now)
-        if reason is not None:
-            _LOG.warning("rejected command (neutral instead): %s", reason)
-        if self._transport is not None:
-            # Forward at once (or neutral at once for a rejected command) instead of waiting
-            # up to one control period; the periodic sends go on as well.
-            self._send_manual_control(time.monotonic())
-        return reason
-
-    @property
-    def link_up(self) -> bool:
-        with self._state:
-            return self._link_up
-
-    def wait_heartbeat(self, timeout_s: float) -> VehicleHeartbeat:
-        deadline = time.monotonic() + timeout_s
-        with self._state:
-            while not (self._link_up and self._snapshot.heartbeat is not None):
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    raise DriverError(
-                        f"no heartbeat from vehicle {self.settings.target_system} on "
-                        f"{self.settings.connection} within {timeout_s:.1f} s"
-                    )
-                self._state.wait(remaining)
-            return self._snapshot.heartbeat
-
     def arm(self) -> None:
         self._command_long("arm", _MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 0, 0, 0, 0, 0, 0))
 
@@ -179,29 +118,24 @@ class PymavlinkDriver:
             message_interval_params(message_name, rate_hz),
         )
 
-    def telemetry(self) -> TelemetrySnapshot:
-        with self._state:
-            return self._snapshot.copy()
-
     def stats(self) -> dict[str, object]:
-        with self._state:
-            out = dict(self._counters)
-            out["link_up"] = self._link_up
+        out = super().stats()
         parser = self._parser
         live = parser.counters if parser is not None else ParseCounters()
         out["bad_data"] = self._retired_counters.bad_data + live.bad_data
         out["bad_signature"] = self._retired_counters.bad_signature + live.bad_signature
         out["messages_received"] = self._retired_counters.messages + live.messages
-        out["commands_rejected"] = self.gate.rejected
-        out["last_command_rejection"] = self.gate.last_rejection
         return out
+
+    def _can_send(self) -> bool:
+        return self._transport is not None
 
     # -- commands --------------------------------------------------------------------------
 
     def _command_long(self, what: str, command: int, params: tuple[float, ...]) -> None:
         s = self.settings
         with self._state:
-            self._acks.pop(command, None)
+            self._take_ack(command)  # forget a stale one
         for attempt in range(s.command_attempts):
             message = self._codec.mav.command_long_encode(
                 s.target_system, s.target_component, command, attempt, *params
@@ -210,7 +144,7 @@ class PymavlinkDriver:
             deadline = time.monotonic() + s.command_ack_timeout_s
             with self._state:
                 while True:
-                    ack = self._acks.pop(command, None)
+                    ack = self._take_ack(command)
                     if ack is not None and ack.result != _MAV_RESULT_IN_PROGRESS:
                         break
                     remaining = deadline - time.monotonic()
@@ -284,7 +218,6 @@ class PymavlinkDriver:
         return True
 
     def _drop_transport(self, reason: str) -> None:
-        _LOG.warning("link to %s lost: %s", self.settings.connection, reason)
         with self._io_lock:
             if self._transport is not None:
                 self._transport.close()
@@ -300,26 +233,14 @@ class PymavlinkDriver:
             self._retired_counters.bad_signature += c.bad_signature
             self._retired_counters.messages += c.messages
 
-    def _mark_link_lost(self, reason: str) -> None:
-        self.gate.require_fresh_after(time.monotonic())
-        with self._state:
-            if self._link_up:
-                self._counters["link_losses"] += 1
-            self._link_up = False
-            self._vehicle_heard_at = None
-            self._counters["last_link_error"] = reason
-            self._state.notify_all()
-
     def _watch_link(self, now: float) -> None:
-        with self._state:
-            heard = self._vehicle_heard_at
-            up = self._link_up
-        if up and heard is not None and now - heard > self.settings.link_timeout_s:
-            reason = f"no vehicle heartbeat for {now - heard:.1f} s"
-            if self._transport is not None and self._transport.endpoint.scheme == "tcp":
-                self._drop_transport(reason)  # reopen the stream
-            else:
-                self._mark_link_lost(reason)  # datagrams: keep the socket, keep sending
+        reason = self._check_link(now)
+        if reason is None:
+            return
+        if self._transport is not None and self._transport.endpoint.scheme == "tcp":
+            self._drop_transport(reason)  # reopen the stream
+        else:
+            self._mark_link_lost(reason)  # datagrams: keep the socket, keep sending
 
     def _handle_bytes(self, data: bytes) -> None:
         parser = self._parser
@@ -331,35 +252,8 @@ class PymavlinkDriver:
                 continue
             stamp = time.monotonic()
             item = decode_message(message, stamp, s.surface_pressure_pa, s.fluid_density_kg_m3)
-            if item is None:
-                continue
-            if isinstance(item, VehicleHeartbeat):
-                if item.autopilot == _MAV_AUTOPILOT_INVALID or message.get_srcComponent() != 1:
-                    continue  # another component of the vehicle (camera, router)
-                self._on_vehicle_heartbeat(item)
-                continue
-            with self._state:
-                if isinstance(item, CommandAck):
-                    self._acks[item.command] = item
-                elif isinstance(item, StatusText):
-                    self._snapshot.status_texts.append(item)
-                    del self._snapshot.status_texts[:-_MAX_STATUS_TEXTS]
-                    _LOG.info("vehicle: %s", item.text)
-                else:
-                    setattr(self._snapshot, slot_of(item), item)
-                self._state.notify_all()
-
-    def _on_vehicle_heartbeat(self, heartbeat: VehicleHeartbeat) -> None:
-        with self._state:
-            came_up = not self._link_up
-            self._link_up = True
-            self._vehicle_heard_at = heartbeat.stamp
-            self._snapshot.heartbeat = heartbeat
-            self._state.notify_all()
-        if came_up:
-            _LOG.info("vehicle %d heard (%s)", heartbeat.system_id, heartbeat.mode)
-            self.gate.require_fresh_after(heartbeat.stamp)
-            self._request_telemetry()
+            if item is not None and self._store(item, message.get_srcComponent()):
+                self._request_telemetry()
 
     def _request_telemetry(self) -> None:
         """Ask for every configured rate without waiting (the ACKs are read by the loop)."""
@@ -379,18 +273,11 @@ class PymavlinkDriver:
     def _send_manual_control(self, now: float) -> None:
         # Gate read and send under one lock: the caller's immediate send and the periodic one
         # can never reach the wire in the opposite order of their gate reads.
-        with self._io_lock, self._state:
+        with self._io_lock:
             output = self.gate.output(max(now, time.monotonic()))
             axes = command_to_manual_control(output.command)
             self._send(self._manual_control_message(axes))
-            self._counters["manual_control_sent"] += 1
-            self._counters["last_sent_manual_control"] = (axes.x, axes.y, axes.z, axes.r)
-            self._counters["last_sent_command"] = output.command.as_tuple()
-            self._counters["last_command_age_s"] = output.age_s
-            self._counters["deadman_neutral"] = output.is_neutral
-            if output.is_neutral:
-                self._counters["manual_control_neutral"] += 1
-                self._counters["last_neutral_reason"] = output.reason
+            self._record_sent(output, axes)
 
     def _manual_control_message(self, axes: ManualControl) -> Any:
         return self._codec.mav.manual_control_encode(
@@ -415,7 +302,3 @@ class PymavlinkDriver:
             # The I/O thread notices on its next recv and reconnects.
             with self._state:
                 self._counters["last_link_error"] = str(err)
-
-    def _bump(self, name: str) -> None:
-        with self._state:
-            self._counters[name] += 1

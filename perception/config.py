@@ -339,7 +339,9 @@ def load_perception(
     )
     for name, row in zip(("x_m", "y_m", "z_m", "psi_rad"), coefficients, strict=True):
         if sum(row) <= 0.0:
-            raise ConfigError(f"{path}: noise.{marker.kind}.{name} must have a positive coefficient")
+            raise ConfigError(
+                f"{path}: noise.{marker.kind}.{name} must have a positive coefficient"
+            )
     return PerceptionSettings(
         camera=camera or load_camera(),
         marker=marker,

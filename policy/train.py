@@ -115,7 +115,10 @@ def train(
                 export_actor(
                     self.model.actor.mu, out / "checkpoints" / f"step_{self.num_timesteps}"
                 )
-            return True
+            # Stop right after the last environment step, before SB3's trailing gradient step:
+            # the exported actor is then the one as of step N, identical to the checkpoint at
+            # step N of any longer run with the same seed.
+            return self.num_timesteps < settings.timesteps
 
     model = TD3(
         "MlpPolicy",

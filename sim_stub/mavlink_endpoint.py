@@ -28,21 +28,13 @@ from typing import Any
 
 from drivers.mavlink_transport import Transport, open_server
 from drivers.mavlink_wire import MavlinkCodec, ParseCounters, load_signing_key
-from sim_stub.ardusub_input import thruster_pwm
+from sim_stub.ardusub_telemetry import TelemetryBuilder
 from sim_stub.sim_settings import SimSettings
 from sim_stub.vehicle_sim import MAV_RESULT, VehicleSim
 
 __all__ = ["SimServer"]
 
-_MAV_TYPE_SUBMARINE = 12
-_MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 _MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
-_MAV_MODE_FLAG_STABILIZE_ENABLED = 16
-_MAV_MODE_FLAG_MANUAL_INPUT_ENABLED = 64
-_MAV_MODE_FLAG_SAFETY_ARMED = 128
-_MAV_STATE_STANDBY = 3
-_MAV_STATE_ACTIVE = 4
-_GRAVITY = 9.80665
 _STATUS_PERIOD_WALL_S = 0.1
 # If the host falls this far behind the speed-up, stop trying to catch up (log it instead).
 _MAX_LAG_WALL_S = 0.5
@@ -85,15 +77,17 @@ class SimServer:
                 "AUTOPILOT_VERSION",
             )
         }
+        self.telemetry = TelemetryBuilder(self._codec.mav, sim, settings)
+        t = self.telemetry
         self._builders = {
-            self._ids["SYS_STATUS"]: self._sys_status,
-            self._ids["ATTITUDE"]: self._attitude,
-            self._ids["LOCAL_POSITION_NED"]: self._local_position,
-            self._ids["VFR_HUD"]: self._vfr_hud,
-            self._ids["SCALED_PRESSURE2"]: self._scaled_pressure2,
-            self._ids["SERVO_OUTPUT_RAW"]: self._servo_output_raw,
-            self._ids["SYSTEM_TIME"]: self._system_time,
-            self._ids["AUTOPILOT_VERSION"]: self._autopilot_version,
+            self._ids["SYS_STATUS"]: t.sys_status,
+            self._ids["ATTITUDE"]: t.attitude,
+            self._ids["LOCAL_POSITION_NED"]: t.local_position,
+            self._ids["VFR_HUD"]: t.vfr_hud,
+            self._ids["SCALED_PRESSURE2"]: t.scaled_pressure2,
+            self._ids["SERVO_OUTPUT_RAW"]: t.servo_output_raw,
+            self._ids["SYSTEM_TIME"]: t.system_time,
+            self._ids["AUTOPILOT_VERSION"]: t.autopilot_version,
         }
         # message id -> [interval_s, next_due_s] in simulated time
         self._streams: dict[int, list[float]] = {self._ids["HEARTBEAT"]: [1.0, 0.0]}
@@ -159,7 +153,7 @@ class SimServer:
 
     def _send_message_id(self, message_id: int) -> None:
         if message_id == self._ids["HEARTBEAT"]:
-            self._send(self._heartbeat())
+            self._send(self.telemetry.heartbeat())
         elif message_id in self._builders:
             self._send(self._builders[message_id]())
 
@@ -257,107 +251,6 @@ class SimServer:
             )
         )
 
-    # -- telemetry -------------------------------------------------------------------------
-
-    def _boot_ms(self) -> int:
-        return int(self.sim.time_s * 1000) & 0xFFFFFFFF
-
-    def _heartbeat(self) -> Any:
-        sim = self.sim
-        base_mode = (
-            _MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-            | _MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-            | _MAV_MODE_FLAG_STABILIZE_ENABLED
-        )
-        if sim.armed:
-            base_mode |= _MAV_MODE_FLAG_SAFETY_ARMED
-        status = _MAV_STATE_ACTIVE if sim.armed else _MAV_STATE_STANDBY
-        return self._codec.mav.heartbeat_encode(
-            _MAV_TYPE_SUBMARINE, _MAV_AUTOPILOT_ARDUPILOTMEGA, base_mode, sim.mode, status
-        )
-
-    def _noisy(self, value: float, std: float) -> float:
-        return value + float(self.sim.rng.normal(0.0, std)) if std > 0 else value
-
-    def _yaw(self) -> float:
-        yaw = self._noisy(self.sim.state[3], self.settings.noise_yaw_rad)
-        return math.atan2(math.sin(yaw), math.cos(yaw))
-
-    def _ned_velocity(self) -> tuple[float, float, float]:
-        _, _, _, psi, u, v, w, _ = self.sim.state
-        # (vx, vy) = R(psi) (u, v): body velocity into the cage frame (= NED)
-        return (u * math.cos(psi) - v * math.sin(psi), u * math.sin(psi) + v * math.cos(psi), w)
-
-    def depth_m(self) -> float:
-        return self.settings.cage_origin_depth_m + self.sim.state[2]
-
-    def _sys_status(self) -> Any:
-        sensors = 0x3FFFFFFF & (1 | 2 | 4 | 8 | 32 | 1024 | 2048)
-        return self._codec.mav.sys_status_encode(
-            sensors,
-            sensors,
-            sensors,
-            250,
-            16000,
-            150 if self.sim.armed else 20,
-            90,
-            0,
-            0,
-            0,
-            0,
-            0,
-            0,
-        )
-
-    def _attitude(self) -> Any:
-        r = self.sim.state[7]
-        return self._codec.mav.attitude_encode(self._boot_ms(), 0.0, 0.0, self._yaw(), 0.0, 0.0, r)
-
-    def _local_position(self) -> Any:
-        x, y, z = self.sim.state[:3]
-        std = self.settings.noise_position_m
-        vx, vy, vz = self._ned_velocity()
-        return self._codec.mav.local_position_ned_encode(
-            self._boot_ms(),
-            self._noisy(x, std),
-            self._noisy(y, std),
-            self._noisy(z, std),
-            vx,
-            vy,
-            vz,
-        )
-
-    def _vfr_hud(self) -> Any:
-        vx, vy, vz = self._ned_velocity()
-        heading = int(round(math.degrees(self.sim.state[3]))) % 360
-        throttle = int(round(50 - 50 * self.sim.applied_command[2]))
-        return self._codec.mav.vfr_hud_encode(
-            0.0, math.hypot(vx, vy), heading, throttle, -self.depth_m(), -vz
-        )
-
-    def _scaled_pressure2(self) -> Any:
-        s = self.settings
-        depth = self._noisy(self.depth_m(), s.noise_depth_m)
-        # p = p_surface + rho g depth   [Pa] -> hPa
-        press_hpa = (s.surface_pressure_pa + s.fluid_density_kg_m3 * _GRAVITY * depth) / 100.0
-        return self._codec.mav.scaled_pressure2_encode(
-            self._boot_ms(), press_hpa, 0.0, int(round(s.water_temperature_c * 100))
-        )
-
-    def _servo_output_raw(self) -> Any:
-        pwm = thruster_pwm(self.sim.applied_command, self.sim.armed)
-        time_usec = int(self.sim.time_s * 1e6) & 0xFFFFFFFF
-        return self._codec.mav.servo_output_raw_encode(time_usec, 0, *pwm)
-
-    def _system_time(self) -> Any:
-        return self._codec.mav.system_time_encode(int(time.time() * 1e6), self._boot_ms())
-
-    def _autopilot_version(self) -> Any:
-        capabilities = 1 | 2 | 4 | 8 | 256 | 8192 | 65536  # incl. MAVLINK2 and COMMAND_INT
-        return self._codec.mav.autopilot_version_encode(
-            capabilities, 0x04010000, 0, 0, 0, bytes(8), bytes(8), bytes(8), 0, 0, 0
-        )
-
     # -- status (for tests and users) ------------------------------------------------------
 
     def counters(self) -> dict[str, int]:
@@ -385,7 +278,7 @@ class SimServer:
             else None,
             "collided": sim.collided,
             "docked": sim.docked,
-            "depth_m": self.depth_m(),
+            "depth_m": self.telemetry.depth_m(),
             "events": [list(e) for e in sim.event_log],
             "last_gcs_heartbeat_s": sim.last_gcs_heartbeat_s,
             "counters": self.counters(),

@@ -13,11 +13,12 @@ import time
 from bus import keys
 from bus.messages import SimTruth
 from bus.node import NodeConfig, run_node
+from sim_stub.vehicle_sim import VehicleSim
 
 __all__ = ["main", "truth_message"]
 
 
-def truth_message(sim, now: float, seq: int) -> SimTruth:
+def truth_message(sim: VehicleSim, now: float, seq: int) -> SimTruth:
     """SimTruth of a VehicleSim now (pure)."""
     return SimTruth(
         stamp=now,
@@ -34,7 +35,7 @@ def main(config: NodeConfig) -> int:
     from bus.config import ConfigError
     from sim_stub.mavlink_endpoint import SimServer
     from sim_stub.sim_settings import load_sim_settings
-    from sim_stub.vehicle_sim import VehicleSim, load_plant_model
+    from sim_stub.vehicle_sim import load_plant_model
 
     try:
         settings = load_sim_settings(config.config_path or None)
@@ -48,7 +49,7 @@ def main(config: NodeConfig) -> int:
         truth = node.publisher(keys.SIM_TRUTH, SimTruth)
         collisions = node.publisher(keys.SIM_COLLISION, SimTruth)
 
-        def on_collision(sim) -> None:
+        def on_collision(sim: VehicleSim) -> None:
             collisions.put(truth_message(sim, time.monotonic(), collisions.next_seq()))
 
         sim = VehicleSim(settings, load_plant_model())

@@ -18,6 +18,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -104,7 +105,9 @@ class StubProcess:
             time.sleep(0.02)
         raise RuntimeError(f"cannot read stub status {self.status_path}")
 
-    def wait_for(self, predicate, timeout_s: float, what: str = "condition") -> dict[str, Any]:
+    def wait_for(
+        self, predicate: Callable[[dict[str, Any]], Any], timeout_s: float, what: str = "condition"
+    ) -> dict[str, Any]:
         """Poll status() until predicate(status) is true; return that status."""
         deadline = time.monotonic() + timeout_s
         status = self.status()

@@ -141,7 +141,9 @@ class VehicleSim:
     def mode_name(self) -> str:
         return ARDUSUB_MODES.get(self.mode, f"MODE_{self.mode}")
 
-    def on_manual_control(self, source_system: int, target: int, x: int, y: int, z: int, r: int):
+    def on_manual_control(
+        self, source_system: int, target: int, x: int, y: int, z: int, r: int
+    ) -> bool:
         """A MANUAL_CONTROL message; returns True if accepted."""
         s = self.settings
         if source_system != s.gcs_system_id or target != s.system_id:

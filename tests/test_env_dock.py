@@ -106,3 +106,15 @@ def test_out_of_range_actions_are_saturated():
     a.step(np.array([5.0, -7.0, 2.0, -3.0]))
     b.step(np.array([1.0, -1.0, 1.0, -1.0]))
     assert np.array_equal(a.state, b.state)
+
+
+def test_imports_stay_light():
+    """`import sim_stub` registers nothing and `shield.plant.state` pulls in no numpy."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, sim_stub, shield.plant.state; "
+        "assert 'gymnasium' not in sys.modules and 'numpy' not in sys.modules, sorted(sys.modules)"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=30)

@@ -40,6 +40,7 @@ def test_failsafes_fire_at_ardusub_times():
             status = stub.wait_for(lambda s: not s["armed"], 1.0, "pilot failsafe")
             fired = event_time(status, "Lost manual control")
             assert fired - status["last_manual_control"][4] == pytest.approx(3.0, abs=0.03)
+            gcs.pump(0.1, every=gcs.heartbeat)  # collect the STATUSTEXT if it came late
             assert "Lost manual control" in gcs.texts()
             # Heartbeats stop, pilot input goes on: GCS failsafe disarms after 5 s.
             gcs.pump(0.1, every=both)
@@ -135,3 +136,26 @@ def test_signing_accepts_the_right_key_and_rejects_a_wrong_one(tmp_path):
                 driver.disarm()
             assert driver.stats()["bad_signature"] > 0
             assert stub.status()["armed"] is True  # the wrongly signed disarm did nothing
+
+
+def test_telemetry_comes_at_the_requested_interval_and_can_be_disabled():
+    with StubProcess.start("tcp", speedup=5.0, extra_args=FAR_FROM_CAGE) as stub:
+        gcs = RawGcs(stub.client_url)
+        try:
+            attitude_id = 30  # MAVLINK_MSG_ID_ATTITUDE
+            gcs.command(511, attitude_id, 50_000.0)  # every 50 ms (simulated)
+            got = gcs.pump(1.0, every=gcs.heartbeat, period_s=0.2)
+            acks = [m for m in got if m.get_type() == "COMMAND_ACK" and m.command == 511]
+            assert acks and acks[0].result == 0
+            boot_ms = [m.time_boot_ms for m in got if m.get_type() == "ATTITUDE"]
+            gaps = [b - a for a, b in zip(boot_ms[-20:], boot_ms[-19:], strict=False)]
+            assert len(gaps) >= 15 and all(40 <= gap <= 60 for gap in gaps), gaps
+            gcs.command(511, attitude_id, -1.0)  # disable
+            gcs.pump(0.3, every=gcs.heartbeat, period_s=0.2)
+            later = gcs.pump(0.5, every=gcs.heartbeat, period_s=0.2)
+            assert not [m for m in later if m.get_type() == "ATTITUDE"]
+            gcs.command(511, 999_999, 1000.0)  # no such message: refused
+            refused = gcs.pump(0.3, every=gcs.heartbeat, period_s=0.2)
+            assert [m.result for m in refused if m.get_type() == "COMMAND_ACK"] == [2]
+        finally:
+            gcs.close()

@@ -199,7 +199,8 @@ def test_thrusters_follow_the_vectored_frame():
         ("nonsense", "SCHEME:HOST:PORT"),
         ("tcp:127.0.0.1:notaport", "not an integer"),
         ("udpin:127.0.0.1:70000", "outside 0..65535"),
-        ("/dev/ttyACM0", "pyserial"),
+        ("/dev/ttyACM0:12345", "baud rate 12345"),
+        ("serial:ttyACM0", "starts with /dev/"),
         ("tcp::5760", "empty host"),
     ],
 )
@@ -223,3 +224,40 @@ def test_driver_settings_validate_file_and_values(tmp_path: Path):
         load_driver_settings(bad)
     with pytest.raises(ValueError, match="backend"):
         DriverSettings(backend="ros")
+
+
+def test_driver_over_a_serial_port(tmp_path: Path):
+    """The driver on a pseudo-terminal; the test plays the autopilot on the other end."""
+    import contextlib
+    import os
+    import time
+
+    from drivers.mavlink_driver import DriverSettings, make_driver
+
+    master, slave = os.openpty()
+    path = os.ttyname(slave)
+    vehicle = MavlinkCodec(1, 1)
+    try:
+        settings = DriverSettings(connection=f"{path}:57600", control_rate_hz=50.0)
+        with make_driver(settings) as driver:
+            os.set_blocking(master, False)
+            parser = vehicle.parser()
+            seen = []
+            deadline = time.monotonic() + 3.0
+            while time.monotonic() < deadline and not any(
+                m.get_type() == "MANUAL_CONTROL" and m.x == 300 for m in seen
+            ):
+                os.write(master, _heartbeat_bytes(vehicle, armed=True))
+                if driver.link_up:
+                    driver.submit_command(0.3, 0.0, 0.0, 0.0)
+                time.sleep(0.05)
+                with contextlib.suppress(BlockingIOError):
+                    seen.extend(parser.parse(os.read(master, 65536)))
+            kinds = {m.get_type() for m in seen}
+            assert {"HEARTBEAT", "MANUAL_CONTROL"} <= kinds
+            assert all(m.get_srcSystem() == 255 for m in seen)
+            assert any(m.get_type() == "MANUAL_CONTROL" and m.x == 300 for m in seen)
+            assert driver.telemetry().heartbeat.armed
+    finally:
+        os.close(master)
+        os.close(slave)

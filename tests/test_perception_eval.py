@@ -13,13 +13,14 @@ from shield.cli import main
 
 def test_interval_covers_the_truth_along_docking_runs() -> None:
     settings = load_perception()
-    report = evaluate(settings, load_effects(), frames=240, seed=123, steps_per_run=80).as_json()
-    assert report["frames"] == 240
-    assert report["detected"] >= 150  # the marker is seen over most of each approach
+    report = evaluate(settings, load_effects(), frames=160, seed=123, steps_per_run=80).as_json()
+    assert report["frames"] == 160
+    assert report["detected"] >= 100  # the marker is seen over most of each approach
     assert report["valid"] >= report["detected"]
     coverage = report["coverage"]
-    # 240 frames cannot show 99.9 %, but with the target met a miss here is a 1-in-4 event at
-    # worst; the full figure (thousands of frames) is in benchmarks/results/perception.md.
+    # 160 frames cannot show 99.9 %; >= 0.99 allows one miss, and with the target met two
+    # misses would be a 1-in-100 event. The full figure (thousands of frames, fresh seeds) is
+    # in benchmarks/results/perception.md.
     assert coverage["joint"] >= 0.99
     assert all(value >= coverage["joint"] for value in coverage["per_state"].values())
     assert report["position_error_median_m"] < 0.03

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import logging
+from functools import lru_cache
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from perception.config import load_effects, load_perception
-from perception.frames import decode_frame
+from perception.frames import decode_frame, frame_to_gray
 from perception.pipeline import Perception
 from sim_stub.camera import render
 
@@ -16,10 +19,15 @@ SETTINGS = load_perception()
 CAM = SETTINGS.camera
 
 
-def good_frames(n: int) -> list[np.ndarray]:
+@lru_cache(maxsize=1)
+def _rendered() -> tuple[np.ndarray, ...]:
     rng = np.random.default_rng(0)
     state = np.array([-1.2, 0.05, 0.0, 0.05, 0, 0, 0, 0])
-    return [render(state, CAM, SETTINGS.marker, rng, load_effects())[0] for _ in range(n)]
+    return tuple(render(state, CAM, SETTINGS.marker, rng, load_effects())[0] for _ in range(4))
+
+
+def good_frames(n: int) -> list[np.ndarray]:
+    return list(_rendered()[:n])
 
 
 BAD_FRAMES = {
@@ -89,3 +97,24 @@ def test_no_estimate_before_the_first_detection() -> None:
     result = perception.process(image, 0.0)
     assert not truth.marker_visible and not result.detected
     assert not result.estimate.valid
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    height=st.sampled_from([0, 1, 479, 480]),
+    width=st.sampled_from([0, 3, 640, 641]),
+    channels=st.sampled_from([None, 1, 2, 3, 4, 5]),
+    dtype=st.sampled_from([np.uint8, np.int8, np.uint16, np.float32, np.float64, np.bool_]),
+    fill=st.sampled_from([0.0, 7.0, 255.0, float("nan"), float("inf")]),
+)
+def test_any_array_is_validated_without_raising(height, width, channels, dtype, fill) -> None:
+    shape = (height, width) if channels is None else (height, width, channels)
+    with np.errstate(invalid="ignore"):
+        image = np.full(shape, fill).astype(dtype)
+    image.flat[:10] = 0 if image.size else image.flat[:0]
+    gray, reason = frame_to_gray(image, CAM)
+    good = dtype is np.uint8 and (height, width) == (480, 640) and channels in (None, 1, 3, 4)
+    if gray is None:
+        assert reason
+    else:
+        assert good and gray.shape == (480, 640) and gray.dtype == np.uint8 and reason == ""

@@ -53,7 +53,10 @@ def test_nodes_turn_sim_truth_into_a_valid_covering_estimate(tmp_path: Path) -> 
     received: list = []
     with open_session(bus, "router", router=True), open_session(bus, "observer") as observer:
         Subscriber(
-            observer, keys.key(bus.vehicle, keys.PERCEPTION_ESTIMATE), StateEstimate, received.append
+            observer,
+            keys.key(bus.vehicle, keys.PERCEPTION_ESTIMATE),
+            StateEstimate,
+            received.append,
         )
         truth = Publisher(observer, keys.key(bus.vehicle, keys.SIM_TRUTH), SimTruth)
         frames = Publisher(observer, keys.key(bus.vehicle, keys.CAMERA_FRAME), Frame)

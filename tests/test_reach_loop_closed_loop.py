@@ -187,3 +187,17 @@ def test_symbolic_remainder_is_tighter_than_plain(b1) -> None:
     assert np.all(width_symbolic < width_plain)
     # both sound: every plain box contains the true set, so it contains the sampled one
     assert np.all(plain.lower[-1] <= symbolic.upper[-1])
+
+
+def test_discrete_always_checks_the_initial_instant(tmp_path: Path) -> None:
+    data = json.loads(quadratic_map_spec(tmp_path, 1.0).read_text())
+    data["dynamics"]["rhs"]["x"] = "0.5 + u"  # x_1 = 0.5 >= 0.1, but x_0 may be 0
+    data.pop("goal")
+    data["always"] = ["x >= 0.1"]
+    path = tmp_path / "always.json"
+    path.write_text(json.dumps(data))
+    spec = load_spec(path)
+    result = reach(spec.to_problem(), spec.reach_settings())
+    assert isinstance(result.verdict, Violated)
+    assert result.verdict.counterexample.step == 0
+    assert result.verdict.counterexample.initial_state[0] < 0.1

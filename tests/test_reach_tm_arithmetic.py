@@ -210,3 +210,13 @@ def test_degree_tracking_keeps_affine_models_small() -> None:
     assert y.degree == 1 and y.coeffs.shape == (5, 4, 9)
     z = y * y
     assert z.degree == 2 and z.coeffs.shape == (5, 4, 45)
+
+
+def test_numpy_operands_defer_to_taylor_models() -> None:
+    x = TaylorModel.from_box(np.array([0.0, 1.0]), np.array([1.0, 2.0]), 2)
+    factor = np.array([2.0, -3.0])
+    for result in (factor * x, x * factor, np.float64(2.0) * x, factor - x, factor + x):
+        assert isinstance(result, TaylorModel)
+    np.testing.assert_allclose(evaluate(factor - x, np.zeros(2)), factor - np.array([0.5, 1.5]))
+    with pytest.raises(TypeError):
+        np.sin(x)

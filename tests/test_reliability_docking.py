@@ -57,21 +57,21 @@ def _reach_ready() -> bool:
 
 
 @pytest.mark.skipif(not _reach_ready(), reason="shield.reach network propagation not there yet")
-def test_verified_cells_are_safe_in_simulation(tmp_path):
+def test_verified_cells_are_safe_in_simulation_and_counterexamples_are_real(tmp_path):
     from shield.reliability.verdicts import verdict_outcome
 
     system = docking_system(_config(tmp_path, steps=8, search_samples=16))
-    centres = np.array([[-1.6, 0.0, 0.0, 0.0, 0.2, 0, 0, 0], [-0.2, 0.25, 0.0, 0.3, 0.3, 0, 0, 0]])
+    centres = np.array([[-1.6, 0.0, 0.0, 0.0, 0.2, 0, 0, 0], [0.43, 0.31, 0, 0, 0, 0, 0, 0]])
     radius = np.array([0.01, 0.01, 0.01, 0.005, 0.005, 0.005, 0.005, 0.005])
-    outcomes = [
-        verdict_outcome(v) for v in system.verifier.verify_cells(centres - radius, centres + radius)
-    ]
-    assert len(outcomes) == 2
+    lo, hi = centres - radius, centres + radius
+    verdicts = system.verifier.verify_cells(lo, hi)
+    outcomes = [verdict_outcome(v) for v in verdicts]
+    # Far from the cage, 0.8 s ahead: proven; starting inside the starboard wall: never.
+    assert outcomes[0] == "verified" and outcomes[1] != "verified"
     rng = np.random.default_rng(1)
-    for centre, outcome in zip(centres, outcomes, strict=True):
-        x0 = centre + radius * rng.uniform(-1, 1, (64, 8))
-        x0[:2] = centre - radius, centre + radius
-        fails = system.failure_fn(x0)
-        if outcome == "verified":
-            assert not fails.any()
-    assert outcomes[0] == "verified"  # far from the cage, 0.8 s ahead
+    x0 = centres[0] + radius * rng.uniform(-1, 1, (64, 8))
+    assert not system.failure_fn(np.vstack([x0, lo[:1], hi[:1]])).any()
+    if outcomes[1] == "violated":
+        start = np.asarray(verdicts[1].counterexample.initial_state)
+        assert np.all((lo[1] <= start) & (start <= hi[1]))
+        assert system.failure_fn(start[None])[0]

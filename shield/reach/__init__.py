@@ -4,13 +4,14 @@ Pure computation, no I/O. Importing this package only imports light modules (num
 """
 
 # Taylor models (engineer TM)
-from shield.reach.arithmetic import add, affine, neg, scale, square, sub, tm_mul, where
+from shield.reach.arithmetic import add, affine, neg, scale, sub, where
 from shield.reach.basis import MonomialBasis
 from shield.reach.bounds import bound, is_finite, poly_range
 from shield.reach.compose import compose_univariate
 from shield.reach.elementary import TaylorDomainError
 from shield.reach.evaluate import evaluate
 from shield.reach.ops import NUMPY_OPS, TM_OPS, Ops
+from shield.reach.products import square, tm_mul
 from shield.reach.symbolic import absorb_symbols, drop_symbols, shrink_symbols, symbolize
 from shield.reach.taylor_model import TaylorModel, TaylorModelError, concatenate, stack
 

@@ -25,24 +25,24 @@ import numpy as np
 class ProductTable:
     """How to multiply a degree-``da`` by a degree-``db`` coefficient prefix.
 
+    Result coefficient m is ``sum_k a[left[m, k]] * b[right[m, k]] * mask[m, k]``: the kept
+    pairs of monomials (total degree <= the basis order) whose product is monomial m, padded
+    to ``max_terms`` columns with mask 0 (exact zeros).
+
     Attributes:
-        left, right: (P,) indices into the two prefixes of every kept pair of monomials
-            (the pair's total degree is <= the basis order), sorted by the product monomial.
-        starts: (size(out_degree),) index of the first pair of each product monomial, so
-            ``np.add.reduceat(products, starts, axis=-1)`` sums the pairs per monomial (every
-            monomial of degree <= out_degree has at least one pair).
+        left, right: (size(out_degree), max_terms) int indices into the two prefixes.
+        mask: (size(out_degree), max_terms) 0/1 float.
         out_degree: degree of the truncated product.
         max_terms: the largest number of pairs landing on one result coefficient.
-        kept_degrees: (da+1, db+1) 0/1 float mask of degree pairs (i, j) with i + j <= order.
-        truncated_degrees: (da+1, db+1) 0/1 float mask of the complement.
+        truncated_degrees: (da+1, db+1) 0/1 float mask of degree pairs (i, j) with
+            i + j > order (their products are truncated into the remainder).
     """
 
     left: np.ndarray
     right: np.ndarray
-    starts: np.ndarray
+    mask: np.ndarray
     out_degree: int
     max_terms: int
-    kept_degrees: np.ndarray
     truncated_degrees: np.ndarray
 
 
@@ -146,22 +146,27 @@ class MonomialBasis:
             ],
             dtype=np.intp,
         )
-        order = np.argsort(target, kind="stable")
-        ia, ib, target = ia[order], ib[order], target[order]
         counts = np.bincount(target, minlength=mo)
         if np.any(counts == 0):  # cannot happen: every monomial splits into two factors
             raise AssertionError("product table: a monomial without a factor pair")
-        starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.intp)
+        width = int(counts.max())
+        left = np.zeros((mo, width), dtype=np.intp)
+        right = np.zeros((mo, width), dtype=np.intp)
+        mask = np.zeros((mo, width))
+        slot = np.zeros(mo, dtype=np.intp)
+        for i, j, m in zip(ia, ib, target, strict=True):
+            left[m, slot[m]] = i
+            right[m, slot[m]] = j
+            mask[m, slot[m]] = 1.0
+            slot[m] += 1
         da_idx, db_idx = np.meshgrid(np.arange(da + 1), np.arange(db + 1), indexing="ij")
-        kept = (da_idx + db_idx <= self.order).astype(np.float64)
         return ProductTable(
-            left=ia,
-            right=ib,
-            starts=starts,
+            left=left,
+            right=right,
+            mask=mask,
             out_degree=out_degree,
-            max_terms=int(counts.max()),
-            kept_degrees=kept,
-            truncated_degrees=1.0 - kept,
+            max_terms=width,
+            truncated_degrees=(da_idx + db_idx > self.order).astype(np.float64),
         )
 
 

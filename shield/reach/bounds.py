@@ -61,13 +61,30 @@ def bound(tm: TaylorModel) -> tuple[np.ndarray, np.ndarray]:
 
     A model whose numbers are not finite gets (-inf, +inf); check with :func:`is_finite`.
     """
-    lo, hi = poly_range(tm.coeffs, tm.basis)
-    if tm.n_symbols:
-        sym = rounding.abs_sum_up(tm.symbols)
-        lo = rounding.add_down(lo, -sym)
-        hi = rounding.add_up(hi, sym)
-    lo = rounding.add_down(lo, tm.rem_lo)
-    hi = rounding.add_up(hi, tm.rem_hi)
+    data = tm.data
+    c0 = data[..., 0]
+    rest = data[..., 1:]
+    absolute = np.abs(rest)
+    even = tm.basis.even_mask[1 : tm.n_coeffs]
+    if even.any():
+        # Even monomials range over [0, 1]; odd monomials and symbols over [-1, 1].
+        odd_f = np.concatenate([(~even).astype(np.float64), np.ones(tm.n_symbols)])
+        even_f = np.concatenate([even.astype(np.float64), np.zeros(tm.n_symbols)])
+        odd_part = absolute @ odd_f
+        hi = c0 + odd_part + np.maximum(rest, 0.0) @ even_f
+        lo = c0 - odd_part + np.minimum(rest, 0.0) @ even_f
+        magnitude = absolute.sum(axis=-1)
+    else:
+        odd_part = absolute.sum(axis=-1)
+        hi = c0 + odd_part
+        lo = c0 - odd_part
+        magnitude = odd_part
+    # Each endpoint is a sum of M + S + 1 terms (the remainder included).
+    n_terms = data.shape[-1] + 1
+    magnitude = magnitude + np.abs(c0) + np.maximum(-tm.rem_lo, tm.rem_hi)
+    err = rounding.accumulated_error(magnitude, n_terms, 1)
+    lo = rounding.add_down(lo + tm.rem_lo, -err)
+    hi = rounding.add_up(hi + tm.rem_hi, err)
     bad = ~(np.isfinite(lo) & np.isfinite(hi))
     if bad.any():
         lo = np.where(bad, -np.inf, lo)

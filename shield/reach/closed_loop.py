@@ -118,12 +118,15 @@ class ReachSettings:
 
     taylor_order, bernstein_order, mode: Taylor-model order and the network's activation
     handling ("optimized" | "polar", as in nn-bounds). substeps: initial integration
-    sub-steps per period (power of two). max_symbols: symbols kept per box (None: 2 n; at least n).
-    symbolic_remainder: turn remainders into symbols after each sub-step (else plain
-    interval remainders), and inside the network after every fitted neuron. search: when to run the counterexample search ("unproven",
+    sub-steps per period (power of two). max_symbols: symbols kept per box (None: 2 n;
+    at least n). symbolic_remainder: turn remainders into symbols after each sub-step (else
+    plain interval remainders), and inside the network after every fitted neuron.
+    search: when to run the counterexample search ("unproven",
     "always", "never"); search_samples random initial states (plus corners).
     max_width: a step box wider than this in any state stops the analysis (Unknown).
     stop_when_unproven: stop as soon as every box has an unproven property (the shield).
+    adaptive_steps: adapt the sub-step to the remainder (IntegrationSettings.adaptive);
+    `substeps` is then the starting count.
     """
 
     taylor_order: int = 4
@@ -138,9 +141,12 @@ class ReachSettings:
     seed: int = 0
     max_width: float = 1e6
     stop_when_unproven: bool = False
+    adaptive_steps: bool = False
 
     def integration(self) -> IntegrationSettings:
-        return IntegrationSettings(substeps=self.substeps, max_halvings=self.max_halvings)
+        return IntegrationSettings(
+            substeps=self.substeps, max_halvings=self.max_halvings, adaptive=self.adaptive_steps
+        )
 
 
 @dataclass(frozen=True)
@@ -253,9 +259,9 @@ def _controls(problem: ClosedLoopProblem, state: Any, step: int, settings: Reach
 
 
 def _box(tm: Any) -> tuple[np.ndarray, np.ndarray]:
-    from shield.reach import bound
+    from shield.reach.tight_bounds import tight_bound
 
-    lo, hi = bound(tm)
+    lo, hi = tight_bound(tm)
     return np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
 
 
@@ -302,7 +308,10 @@ def reach_batch(
             if problem.dynamics.kind == "discrete":
                 state = after_substep(discrete_step(problem.dynamics.rhs, state, control))
                 lo, hi = _box(state)
-                pieces, p_lo, p_hi = (), lo[:, None, :], hi[:, None, :]
+                # a step's instants are its start and its end (no states in between)
+                pieces = ()
+                p_lo = np.stack([lowers[-1], lo], axis=1)
+                p_hi = np.stack([uppers[-1], hi], axis=1)
             else:
                 flow = integrate_period(
                     problem.dynamics.rhs,
@@ -312,6 +321,7 @@ def reach_batch(
                     integration,
                     after_substep,
                 )
+                integration = replace(integration, substeps=flow.next_substeps)
                 state = flow.end
                 lo, hi = _box(state)
                 pieces = tuple(piece.flowpipe for piece in flow.substeps)

@@ -6,8 +6,9 @@ from typing import Any
 
 import numpy as np
 
-from shield.reach.arithmetic import add_constant, multiply, scale
+from shield.reach.arithmetic import add_constant, scale
 from shield.reach.bounds import poly_range
+from shield.reach.products import multiply
 from shield.reach.taylor_model import TaylorModel
 
 

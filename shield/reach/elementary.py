@@ -30,10 +30,11 @@ import numpy as np
 
 from shield.reach import interval_functions as ivf
 from shield.reach import rounding
-from shield.reach.arithmetic import scale, square, tm_mul, where
+from shield.reach.arithmetic import scale, where
 from shield.reach.bounds import bound, is_finite
 from shield.reach.compose import compose_univariate
 from shield.reach.piecewise import clip, signed_square
+from shield.reach.products import square, tm_mul
 from shield.reach.taylor_model import TaylorModel
 
 __all__ = [

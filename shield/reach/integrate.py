@@ -59,6 +59,8 @@ class IntegrationSettings:
     inflation: factor applied to the estimated remainder for the first validation try.
     refinements: extra Picard applications after validation (each tightens J).
     symbolize_substeps: turn the end-of-sub-step remainder into symbols (then compact).
+    adaptive: halve the next sub-step when a flowpipe's remainder exceeds ratio_high of its
+    box width, double it (up to the period) when below ratio_low.
     """
 
     substeps: int = 4
@@ -68,6 +70,9 @@ class IntegrationSettings:
     inflation: float = 1.5
     refinements: int = 1
     symbolize_substeps: bool = True
+    adaptive: bool = True
+    ratio_high: float = 3e-3
+    ratio_low: float = 3e-5
 
     def __post_init__(self) -> None:
         if self.substeps < 1 or self.substeps & (self.substeps - 1):
@@ -88,10 +93,12 @@ class SubStep:
 
 @dataclass(frozen=True)
 class PeriodFlow:
-    """The end state (*batch, n) over z and the sub-steps covering the period."""
+    """The end state (*batch, n) over z, the sub-steps covering the period, and the
+    sub-step count (per period) the adaptive control suggests for the next period."""
 
     end: Any
     substeps: tuple[SubStep, ...]
+    next_substeps: int = 1
 
 
 # ------------------------------------------------------------------ basis tables (cached)
@@ -264,19 +271,31 @@ def _contained(inner_lo, inner_hi, outer_lo, outer_hi) -> np.ndarray:
 
 
 def _substep(
-    rhs: Rhs, x0: Any, u: Any, h: float, order: int, settings: IntegrationSettings
+    rhs: Rhs,
+    x0: Any,
+    u: Any,
+    h: float,
+    order: int,
+    settings: IntegrationSettings,
 ) -> tuple[SubStep, Any] | None:
     """One validated sub-step from x0 (over z) with u (over z); None if not validated."""
     from shield.reach import bound
+    from shield.reach.tight_bounds import tight_bound
 
     x0t, ut = embed_time(x0), embed_time(u)
     x0_plain, u_plain = _zero_remainder(x0t), _zero_remainder(ut)
-    # candidate: Picard iterates without remainders, one more order in s per iteration
+    # candidate: Picard iterates without remainders, one more order in s per iteration; the
+    # last one runs with the remainders of x0 and u, and its change estimates J
     candidate = x0_plain
-    for _ in range(settings.picard_iterations or order):
-        candidate = _zero_remainder(
-            x0_plain + time_primitive(_evaluate_rhs(rhs, candidate, u_plain), h)
+    iterations = settings.picard_iterations or order
+    for iteration in range(iterations):
+        last = iteration == iterations - 1
+        image = (x0t if last else x0_plain) + time_primitive(
+            _evaluate_rhs(rhs, candidate, ut if last else u_plain), h
         )
+        if last:
+            estimate_lo, estimate_hi = bound(image - candidate)
+        candidate = _zero_remainder(image)
 
     def picard(rem_lo: np.ndarray, rem_hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, Any]:
         flow = with_remainder(candidate, rem_lo, rem_hi)
@@ -285,8 +304,7 @@ def _substep(
         lo, hi = bound(image - candidate)
         return np.minimum(lo, 0.0), np.maximum(hi, 0.0), derivative
 
-    zeros = np.zeros(candidate.shape)
-    estimate_lo, estimate_hi, _ = picard(zeros, zeros.copy())
+    estimate_lo, estimate_hi = np.minimum(estimate_lo, 0.0), np.maximum(estimate_hi, 0.0)
     if not (np.all(np.isfinite(estimate_lo)) and np.all(np.isfinite(estimate_hi))):
         return None
     tiny = 1e-300
@@ -302,8 +320,12 @@ def _substep(
             validated = (new_lo, new_hi, derivative)
             break
         grow = ~ok[..., None]
-        j_lo = np.where(grow, rounding.down(2.0 * np.minimum(j_lo, new_lo) - tiny), j_lo)
-        j_hi = np.where(grow, rounding.up(2.0 * np.maximum(j_hi, new_hi) + tiny), j_hi)
+        j_lo = np.where(
+            grow, rounding.down(settings.inflation * np.minimum(j_lo, new_lo) - tiny), j_lo
+        )
+        j_hi = np.where(
+            grow, rounding.up(settings.inflation * np.maximum(j_hi, new_hi) + tiny), j_hi
+        )
     if validated is None:
         return None
     # The solution lies in candidate + [j]; so it lies in P(candidate + [j]) and in
@@ -320,7 +342,7 @@ def _substep(
         )
         # new_derivative was evaluated on [old j], which contains the solution: still sound
     flowpipe = with_remainder(candidate, j_lo, j_hi)
-    lo, hi = bound(flowpipe)
+    lo, hi = tight_bound(flowpipe, max_split_vars=2)
     end = x0 + time_integral_full(derivative, h)
     return SubStep(flowpipe, lo, hi, h), end
 
@@ -342,10 +364,12 @@ def integrate_period(
     pieces: list[SubStep] = []
     remaining_units = 1 << settings.max_halvings  # the period in units of the finest step
     unit = period / remaining_units
-    units = remaining_units // settings.substeps if settings.substeps <= remaining_units else 1
+    units = max(1, remaining_units // settings.substeps)
     state = x0
     done = 0
     while done < remaining_units:
+        # units stays a power of two and `done` a multiple of it, so every h = unit * units
+        # is exact and the sub-steps add up to the period exactly
         units = min(units, remaining_units - done)
         h = unit * units
         result = _substep(rhs, state, u, h, order, settings)
@@ -361,4 +385,23 @@ def integrate_period(
             state = after_substep(state)
         pieces.append(piece)
         done += units
-    return PeriodFlow(state, tuple(pieces))
+        if settings.adaptive:
+            ratio = _remainder_ratio(piece)
+            if ratio > settings.ratio_high and units > 1:
+                units //= 2
+            elif ratio < settings.ratio_low and done % (2 * units) == 0:
+                units *= 2
+    next_substeps = max(1, remaining_units // units)
+    return PeriodFlow(state, tuple(pieces), next_substeps)
+
+
+def _remainder_ratio(piece: SubStep) -> float:
+    """Flowpipe remainder relative to the box: max over boxes of sum(J widths) / sum(widths).
+
+    Summing over a box's models keeps narrow, irrelevant states (constants, tiny
+    accelerations) from forcing tiny steps.
+    """
+    remainder = np.sum(piece.flowpipe.rem_hi - piece.flowpipe.rem_lo, axis=-1)
+    width = np.sum(piece.hi - piece.lo, axis=-1) + 1e-300
+    ratio = remainder / width
+    return float(np.max(np.where(np.isfinite(ratio), ratio, np.inf)))

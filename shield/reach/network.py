@@ -71,6 +71,14 @@ class Layer:
         object.__setattr__(self, "weight", weight)
         object.__setattr__(self, "bias", bias)
         object.__setattr__(self, "activation", activation)
+        abs_weight = np.abs(weight)
+        abs_weight.setflags(write=False)
+        object.__setattr__(self, "_abs_weight", abs_weight)
+
+    @property
+    def abs_weight(self) -> np.ndarray:
+        """|weight| (n_out, n_in), computed once (bounders use it on every call)."""
+        return self._abs_weight  # type: ignore[attr-defined]
 
     @property
     def n_inputs(self) -> int:
@@ -131,6 +139,11 @@ class Network:
         object.__setattr__(self, "layers", layers)
         object.__setattr__(self, "output_offset", maps["output_offset"])
         object.__setattr__(self, "output_scale", maps["output_scale"])
+        object.__setattr__(
+            self,
+            "_has_output_map",
+            bool(np.any(maps["output_offset"] != 0.0) or np.any(maps["output_scale"] != 1.0)),
+        )
 
     @property
     def n_inputs(self) -> int:
@@ -143,7 +156,7 @@ class Network:
     @property
     def has_output_map(self) -> bool:
         """False when the output map is the identity (offset 0, scale 1)."""
-        return bool(np.any(self.output_offset != 0.0) or np.any(self.output_scale != 1.0))
+        return self._has_output_map  # type: ignore[attr-defined]
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Network):

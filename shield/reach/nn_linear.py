@@ -44,9 +44,9 @@ class LinearModels:
         self.rad = rad
 
 
-def linear_affine(layer: Layer, models: LinearModels, abs_weight: np.ndarray) -> LinearModels:
+def linear_affine(layer: Layer, models: LinearModels) -> LinearModels:
     """W @ models + b for the whole batch: one matmul (see the module docstring)."""
-    weight, bias = layer.weight, layer.bias
+    weight, bias, abs_weight = layer.weight, layer.bias, layer.abs_weight
     G = np.matmul(weight, models.G)
     G[..., 0] += bias
     n_in = weight.shape[1]
@@ -60,8 +60,11 @@ def linear_affine(layer: Layer, models: LinearModels, abs_weight: np.ndarray) ->
     return LinearModels(G, rad)
 
 
-def linear_bound(models: LinearModels) -> tuple[np.ndarray, np.ndarray]:
-    """Sound (lo, hi), each (R, N): c -+ (sum |g_j| + rad); non-finite -> (-inf, inf)."""
+def linear_bound(models: LinearModels) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Sound (lo, hi, all_finite), lo/hi (R, N): c -+ (sum |g_j| + rad).
+
+    Non-finite bounds become (-inf, inf); all_finite tells whether there were none.
+    """
     G = models.G
     centre = G[..., 0]
     spread = np.abs(G[..., 1:]).sum(axis=-1)
@@ -72,11 +75,12 @@ def linear_bound(models: LinearModels) -> tuple[np.ndarray, np.ndarray]:
     )
     lo = rounding.down(centre - width)
     hi = rounding.up(centre + width)
-    bad = ~(np.isfinite(lo) & np.isfinite(hi))
+    bad = ~np.isfinite(hi - lo)
     if bad.any():
         lo = np.where(bad, -np.inf, lo)
         hi = np.where(bad, np.inf, hi)
-    return lo, hi
+        return lo, hi, False
+    return lo, hi, True
 
 
 def _order_one_fits(
@@ -95,9 +99,9 @@ def _order_one_fits(
         degenerate, (a > 0.0).astype(np.float64), (relu_b - relu_a) / np.where(degenerate, 1, span)
     )
     mu = relu_a - lam * a
-    # chord - relu is largest at 0: -a b / (b - a) when a < 0 < b (exact chord), else 0
+    # chord - relu is largest at 0: mu = -a b / (b - a) when a < 0 < b (exact chord), else 0
     straddling = (a < 0.0) & (b > 0.0)
-    kink = np.where(straddling, rounding.up(-mu * (1.0 + 4.0 * U)), 0.0)
+    kink = np.where(straddling, rounding.up(mu * (1.0 + 4.0 * U)), 0.0)
     # float lam, mu vs the exact chord: |dlam| |y| + |dmu| <= 8 U (|a| + |b|) (see docstring)
     slop = rounding.up(8.0 * U * (np.abs(a) + np.abs(b)) + 4.0 * ETA)
     return lam, mu, -rounding.add_up(kink, slop), slop
@@ -110,22 +114,35 @@ def linear_activation(
     hi: np.ndarray,
     optimized: bool,
     symbolic: bool,
+    all_finite: bool = False,
 ) -> LinearModels:
-    """act(pre) with order-1 fits; `optimized` applies the three-case ReLU law."""
+    """act(pre) with order-1 fits; `optimized` applies the three-case ReLU law.
+
+    lo, hi: bounds of pre (R, N) from `linear_bound` (non-finite ones are -inf/inf).
+    """
     if name == "affine":
         return pre
     R, N, C = pre.G.shape
-    finite = np.isfinite(lo) & np.isfinite(hi)
     if name == "relu" and optimized:
-        keep = (lo >= 0.0) & finite
-        fitted = ~(keep | ((hi <= 0.0) & finite))
+        # lo >= 0: active (kept); hi <= 0: inactive (zero); else fitted (inf bounds too)
+        keep = lo >= 0.0
+        fitted = ~(keep | (hi <= 0.0))
+        if not all_finite:
+            keep &= np.isfinite(hi)
+            fitted = ~(keep | ((hi <= 0.0) & np.isfinite(lo)))
+        G = pre.G * keep[..., None]
+        rad = pre.rad * keep
     else:
-        keep = np.zeros(lo.shape, dtype=bool)
         fitted = np.ones(lo.shape, dtype=bool)
-    G = pre.G * keep[..., None]
-    rad = pre.rad * keep
-    index = np.flatnonzero(fitted & finite)
-    broken = np.flatnonzero(fitted & ~finite)
+        G = np.zeros_like(pre.G)
+        rad = np.zeros_like(pre.rad)
+    if all_finite:
+        index = np.flatnonzero(fitted)
+        broken = index[:0]
+    else:
+        finite = np.isfinite(lo) & np.isfinite(hi)
+        index = np.flatnonzero(fitted & finite)
+        broken = np.flatnonzero(fitted & ~finite)
     G_flat = G.reshape(R * N, C)
     rad_flat = rad.reshape(R * N)
     new_block = None

@@ -56,14 +56,17 @@ class NetworkReachSettings:
 
     taylor_order: order of the Taylor models built from boxes (`network_output_bounds`);
         `propagate_network` keeps the order of the model it is given.
-    bernstein_order: order d of the activation fits (1..16).
+    bernstein_order: order d of the activation fits (1..16). Order 1 (the chord) keeps every
+        model of a box linear and takes the fast path (`nn_linear`); on the 2x64 ReLU actor it
+        was also the tightest (benchmarks/results/nn_bounds.md), since higher orders lose
+        their extra terms to truncation.
     mode: "optimized" (three-case ReLU law) or "polar" (fit every neuron).
     symbolic: carry each fitted neuron's remainder as a new symbol (POLAR-Express's
         symbolic remainder) instead of an interval, so later layers keep its sign.
     """
 
     taylor_order: int = 2
-    bernstein_order: int = 2
+    bernstein_order: int = 1
     mode: str = "optimized"
     symbolic: bool = True
 
@@ -125,8 +128,8 @@ def network_output_bounds(
     return interval_output_map(network, out_lo, out_hi)
 
 
-#: Boxes per chunk of the linear fast path: a chunk's arrays stay in the cache.
-CHUNK_BOXES = 64
+#: Target size of one chunk's model array in the linear fast path (bytes): fits the cache.
+CHUNK_BYTES = 2**21
 
 
 def _bounds_linear(
@@ -138,26 +141,33 @@ def _bounds_linear(
     flat_lo, flat_hi = lo.reshape(-1, n), hi.reshape(-1, n)
     out_lo = np.empty((flat_lo.shape[0], network.n_outputs))
     out_hi = np.empty_like(out_lo)
-    abs_weights = [np.abs(layer.weight) for layer in network.layers]
     optimized = settings.mode == "optimized"
     eye = np.eye(n)
-    for start in range(0, flat_lo.shape[0], CHUNK_BOXES):
-        chunk = slice(start, start + CHUNK_BOXES)
+    hidden = network.layers[:-1]
+    # a remainder turned into a symbol helps only if two more affine maps mix it (the symbol
+    # of one neuron is otherwise bounded exactly like an interval): not in the last hidden layer
+    symbolic = [settings.symbolic and i < len(hidden) - 1 for i in range(len(hidden))]
+    widest = max(layer.n_outputs for layer in network.layers)
+    chunk_boxes = int(np.clip(CHUNK_BYTES // (8 * widest * (n + 1 + widest // 4)), 8, 512))
+    for start in range(0, flat_lo.shape[0], chunk_boxes):
+        chunk = slice(start, start + chunk_boxes)
         c_lo, c_hi = flat_lo[chunk], flat_hi[chunk]
         mid = 0.5 * (c_lo + c_hi)
         # [mid - rad, mid + rad] must contain [lo, hi] despite mid's rounding
         rad = np.maximum(rounding.up(c_hi - mid), rounding.up(mid - c_lo))
-        G = np.concatenate([mid[:, :, None], rad[:, :, None] * eye], axis=-1)
+        G = np.zeros(mid.shape + (n + 1,))
+        G[:, :, 0] = mid
+        G[:, :, 1:] = rad[:, :, None] * eye
         models = nn_linear.LinearModels(G, np.zeros_like(mid))
-        for layer, abs_weight in zip(network.layers[:-1], abs_weights[:-1], strict=True):
-            models = nn_linear.linear_affine(layer, models, abs_weight)
+        for layer, layer_symbolic in zip(hidden, symbolic, strict=True):
+            models = nn_linear.linear_affine(layer, models)
             if layer.activation != "affine":
-                b_lo, b_hi = nn_linear.linear_bound(models)
+                b_lo, b_hi, finite = nn_linear.linear_bound(models)
                 models = nn_linear.linear_activation(
-                    layer.activation, models, b_lo, b_hi, optimized, settings.symbolic
+                    layer.activation, models, b_lo, b_hi, optimized, layer_symbolic, finite
                 )
         last = network.layers[-1]
-        b_lo, b_hi = nn_linear.linear_bound(nn_linear.linear_affine(last, models, abs_weights[-1]))
+        b_lo, b_hi, _ = nn_linear.linear_bound(nn_linear.linear_affine(last, models))
         out_lo[chunk], out_hi[chunk] = interval_activation(last.activation, b_lo, b_hi)
     out_lo, out_hi = interval_output_map(network, out_lo, out_hi)
     return out_lo.reshape(batch + (-1,)), out_hi.reshape(batch + (-1,))
@@ -180,11 +190,11 @@ def _propagate_linear(
     models = nn_linear.LinearModels(G, rem_rad)
     optimized = settings.mode == "optimized"
     for layer in network.layers:
-        models = nn_linear.linear_affine(layer, models, np.abs(layer.weight))
+        models = nn_linear.linear_affine(layer, models)
         if layer.activation != "affine":
-            b_lo, b_hi = nn_linear.linear_bound(models)
+            b_lo, b_hi, finite = nn_linear.linear_bound(models)
             models = nn_linear.linear_activation(
-                layer.activation, models, b_lo, b_hi, optimized, settings.symbolic
+                layer.activation, models, b_lo, b_hi, optimized, settings.symbolic, finite
             )
     out_batch = batch[:-1] + (network.n_outputs,)
     data = models.G.reshape(out_batch + (models.G.shape[-1],))

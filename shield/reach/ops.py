@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from shield.reach import elementary
-from shield.reach.arithmetic import square as _tm_square
+from shield.reach.products import square as _tm_square
 from shield.reach.taylor_model import TaylorModel
 
 

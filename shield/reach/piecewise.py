@@ -15,8 +15,9 @@ from typing import Any
 import numpy as np
 
 from shield.reach import rounding
-from shield.reach.arithmetic import add_constant, neg, scale, square, where
+from shield.reach.arithmetic import add_constant, neg, scale, where
 from shield.reach.bounds import bound, is_finite
+from shield.reach.products import square
 from shield.reach.taylor_model import TaylorModel
 
 

@@ -155,7 +155,8 @@ class AlwaysConstraint:
 
     def lower_bound(self, enclosure: StepEnclosure) -> np.ndarray:
         """(B,) a sound lower bound of g over the whole period."""
-        from shield.reach import TM_OPS, TaylorModel, bound
+        from shield.reach import TM_OPS, TaylorModel
+        from shield.reach.tight_bounds import tight_bound
 
         batch = enclosure.lo.shape[0]
         lowest = np.full(batch, np.inf)
@@ -170,7 +171,7 @@ class AlwaysConstraint:
             n = len(self.state_names)
             value = self._evaluate([model[..., i] for i in range(n)], TM_OPS)
             if isinstance(value, TaylorModel):
-                lo, _ = bound(value)
+                lo, _ = tight_bound(value)
             else:
                 lo = np.full(batch, float(value))
             lowest = np.minimum(lowest, np.where(np.isfinite(lo), lo, -np.inf))

@@ -178,17 +178,19 @@ def interval_power(lo: np.ndarray, hi: np.ndarray, k: int) -> tuple[np.ndarray, 
     return p_lo, p_hi
 
 
-def inflate_nonneg(values: np.ndarray | float, n_ops: int) -> np.ndarray:
+def inflate_nonneg(
+    values: np.ndarray | float, n_ops: int, n_underflow: int | None = None
+) -> np.ndarray:
     """Upper bound of the exact value of a non-negative quantity computed in floating point.
 
     ``values`` was computed from exact non-negative inputs (or upper bounds of them) by sums
     and products with at most ``n_ops`` roundings along any path; then its relative error is
-    at most ``gamma(n_ops)``, plus one underflow (ETA) per operation.
+    at most ``gamma(n_ops)``, plus one underflow (ETA) per product (``n_underflow``, default
+    ``n_ops + 1``).
     """
     factor = 1.0 + gamma(n_ops + 2)
-    return np.nextafter(
-        np.nextafter(np.multiply(values, factor), _POS_INF) + float(n_ops + 1) * ETA, _POS_INF
-    )
+    floor = float((n_ops + 1) if n_underflow is None else n_underflow) * ETA
+    return np.nextafter(np.nextafter(np.multiply(values, factor), _POS_INF) + floor, _POS_INF)
 
 
 def abs_sum_up(x: np.ndarray, axis: int = -1) -> np.ndarray:

@@ -205,4 +205,5 @@ def search_counterexample(
         property=prop.description,
         step=int(fine.step_of_sample[first]),
         margin=margin,
+        noise=None if trajectory_noise is None else trajectory_noise[:, 0, :].copy(),
     )

@@ -30,7 +30,7 @@ __all__ = ["ExpressionDynamics", "ReachSpec", "SpecError", "load_spec", "parse_s
 
 FORMAT = "rovshield-reach/1"
 # Longest integration sub-step [s] unless the spec says otherwise (rounded to period / 2^k).
-DEFAULT_INTEGRATION_STEP = 0.0625
+DEFAULT_INTEGRATION_STEP = 0.125
 NETWORK_FORMATS = ("polar", "onnx", "torch")
 # Settings hints a spec may carry, with their allowed ranges.
 SETTING_RANGES: dict[str, tuple[float, float]] = {

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 import shield.reach.arithmetic as _arith
+import shield.reach.products as _products
 from shield.reach import rounding
 from shield.reach.basis import MonomialBasis
 
@@ -47,6 +48,7 @@ class TaylorModel:
 
     __slots__ = ("data", "rem_lo", "rem_hi", "basis", "degree", "n_coeffs")
     __array_priority__ = 1000.0  # numpy defers `array * tm` to TaylorModel.__rmul__
+    __array_ufunc__ = None  # and never turns a model into an object array (np.sin(tm) fails)
 
     def __init__(
         self,
@@ -263,7 +265,7 @@ class TaylorModel:
 
     def __mul__(self, other: Any) -> TaylorModel:
         if isinstance(other, TaylorModel):
-            return _arith.tm_mul(self, other)
+            return _products.tm_mul(self, other)
         return _arith.scale(self, other)
 
     __rmul__ = __mul__
@@ -272,7 +274,7 @@ class TaylorModel:
         if isinstance(other, TaylorModel):
             from shield.reach.elementary import reciprocal
 
-            return _arith.tm_mul(self, reciprocal(other))
+            return _products.tm_mul(self, reciprocal(other))
         return _arith.divide(self, other)
 
     def __rtruediv__(self, other: Any) -> TaylorModel:

@@ -21,7 +21,8 @@ class Counterexample:
 
     initial_state (n,); times (T,) [s]; states (T, n) in the problem's state order; the
     property's description, the control step (1-based) where it first fails and the margin
-    by which it fails (> 0, in the property's units).
+    by which it fails (> 0, in the property's units). noise: (steps, n_inputs) the
+    observation errors the network saw at each step, when the problem has observation noise.
     """
 
     initial_state: np.ndarray
@@ -30,6 +31,7 @@ class Counterexample:
     property: str
     step: int
     margin: float
+    noise: np.ndarray | None = None
 
     def to_json(self) -> dict:
         """A JSON-ready dict (lists of floats)."""
@@ -40,6 +42,9 @@ class Counterexample:
             "margin": float(self.margin),
             "times": [float(t) for t in self.times],
             "states": [[float(v) for v in row] for row in self.states],
+            "noise": None
+            if self.noise is None
+            else [[float(v) for v in row] for row in self.noise],
         }
 
 

@@ -9,12 +9,12 @@ cut can). A new file starts after `rotate_after_s` or `rotate_after_bytes`; the 
 its summary (indexes, statistics) and is complete.
 
 What a crash loses (measured in tests/test_recorder_crash.py with SIGKILL): the messages of
-the last, unflushed chunk - at most `flush_period_s` of data - plus the summary section of the
-file being written. Such a file has no footer, so mcap's SeekingReader finds no summary and
-falls back to reading linearly; its NonSeekingReader then raises mcap.exceptions.EndOfFile
-at the cut. `read_flight_log(path)` yields every message of every complete chunk and reports
-`truncated=True` instead of raising. Complete (rotated or cleanly closed) files read with any
-MCAP reader.
+the last, unflushed chunk - at most `flush_period_s` of data (plus the few ms of one flush) -
+and the summary section of the file being written. Such a file has no footer: mcap's
+make_reader/SeekingReader then fails outright (it parses the last bytes as a footer), while
+NonSeekingReader reads every complete chunk in order and raises at the cut.
+`read_flight_log(path)` does that and reports `truncated=True` instead of raising.
+Complete (rotated or cleanly closed) files read with any MCAP reader.
 """
 
 from __future__ import annotations
@@ -198,7 +198,10 @@ class FlightLogWriter:
             self._last_flush = time.monotonic()
 
     def _flush_loop(self) -> None:
-        while not self._stop.wait(self.flush_period_s / 4):
+        # Wake exactly when the next flush is due (writes do not flush by themselves).
+        while not self._stop.wait(
+            max(0.0, self._last_flush + self.flush_period_s - time.monotonic())
+        ):
             if time.monotonic() - self._last_flush >= self.flush_period_s:
                 try:
                     self.flush()
@@ -252,36 +255,48 @@ class LogReadout:
         return [m for m in self.messages if m.topic == topic]
 
 
-def _iterate(path: Path) -> Iterator[FlightLogMessage]:
-    from mcap.reader import make_reader
-
-    with open(path, "rb") as stream:
-        reader = make_reader(stream)
-        for schema, channel, message in reader.iter_messages(log_time_order=False):
-            yield FlightLogMessage(
-                topic=channel.topic,
-                schema_name=schema.name if schema is not None else "",
-                message_encoding=channel.message_encoding,
-                data=message.data,
-                log_time_ns=message.log_time,
-                publish_time_ns=message.publish_time,
-                sequence=message.sequence,
-            )
+def _records(reader: Any) -> Iterator[FlightLogMessage]:
+    for schema, channel, message in reader.iter_messages(log_time_order=False):
+        yield FlightLogMessage(
+            topic=channel.topic,
+            schema_name=schema.name if schema is not None else "",
+            message_encoding=channel.message_encoding,
+            data=message.data,
+            log_time_ns=message.log_time,
+            publish_time_ns=message.publish_time,
+            sequence=message.sequence,
+        )
 
 
 def read_flight_log(path: str | Path) -> LogReadout:
-    """Every readable message of one MCAP file; a cut file gives truncated=True, not an error."""
+    """Every readable message of one MCAP file; a cut file gives truncated=True, not an error.
+
+    A complete file is read through its summary (mcap SeekingReader). A cut file (no footer)
+    makes SeekingReader fail (it parses the file's last bytes as a footer: observed
+    RecordLengthLimitExceeded with mcap 1.6), so it is read linearly with NonSeekingReader,
+    which yields every message of every complete chunk and then raises at the cut.
+    """
     from mcap.exceptions import McapError
+    from mcap.reader import NonSeekingReader, SeekingReader
 
     readout = LogReadout(path=Path(path))
-    try:
-        for message in _iterate(readout.path):
-            readout.messages.append(message)
-    except (McapError, EOFError, ValueError, OSError) as error:
-        # mcap raises EndOfFile (an McapError) at a cut; a partial record can also fail to
-        # parse (struct/ValueError). Everything before the cut has been kept.
-        readout.truncated = True
-        readout.problem = f"{type(error).__name__}: {error}"
+    with open(readout.path, "rb") as stream:
+        try:
+            seeking = SeekingReader(stream)
+            if seeking.get_summary() is not None:
+                readout.messages.extend(_records(seeking))
+                return readout
+        except (McapError, EOFError, ValueError, OSError) as error:
+            readout.truncated = True
+            readout.problem = f"no summary ({type(error).__name__}: {error})"
+        stream.seek(0)
+        try:
+            readout.messages.extend(_records(NonSeekingReader(stream)))
+        except (McapError, EOFError, ValueError, OSError) as error:
+            # Everything before the cut has been kept.
+            readout.truncated = True
+            cut = f"cut after {len(readout.messages)} messages ({type(error).__name__})"
+            readout.problem = f"{readout.problem}; {cut}" if readout.problem else cut
     return readout
 
 

@@ -27,6 +27,7 @@ __all__ = [
     "CellVerifier",
     "VerifyCells",
     "verdict_outcome",
+    "verdict_reason",
 ]
 
 Outcome = Literal["verified", "violated", "unknown"]
@@ -51,6 +52,21 @@ def verdict_outcome(verdict: Any) -> Outcome:
     if name in ("violated", "unsafe"):
         return "violated"
     return "unknown"
+
+
+def verdict_reason(verdict: Any) -> str:
+    """What the verifier said beyond the outcome: Unknown's reason, Violated's failure."""
+    if isinstance(verdict, str):
+        return ""
+    reason = getattr(verdict, "reason", "")
+    example = getattr(verdict, "counterexample", None)
+    if example is not None:
+        where = getattr(example, "initial_state", None)
+        start = "" if where is None else f" from {np.round(np.asarray(where), 4).tolist()}"
+        reason = f"counterexample: {getattr(example, 'property', '?')} fails at step " + (
+            f"{getattr(example, 'step', '?')}{start}"
+        )
+    return str(reason)
 
 
 @dataclass(frozen=True)
@@ -116,13 +132,13 @@ class VerifyCells:
         tag = f"{self.verifier.fingerprint}|split={self.split_budget}"
         object.__setattr__(self, "fingerprint", hashlib.sha256(tag.encode()).hexdigest()[:16])
 
-    def _check(self, lo: np.ndarray, hi: np.ndarray) -> list[Outcome]:
+    def _check(self, lo: np.ndarray, hi: np.ndarray) -> tuple[list[Outcome], list[str]]:
         verdicts = list(self.verifier.verify_cells(lo, hi))
         if len(verdicts) != lo.shape[0]:
             raise RuntimeError(
                 f"verifier returned {len(verdicts)} verdicts for {lo.shape[0]} boxes"
             )
-        return [verdict_outcome(v) for v in verdicts]
+        return [verdict_outcome(v) for v in verdicts], [verdict_reason(v) for v in verdicts]
 
     def __call__(self, lo: np.ndarray, hi: np.ndarray) -> list[CellResult]:
         lo = np.asarray(lo, dtype=np.float64)
@@ -134,16 +150,21 @@ class VerifyCells:
         spent = np.zeros(n, int)
         # Frontier of boxes still to check: owner cell, lo, hi.
         owner, f_lo, f_hi = np.arange(n), lo, hi
+        reasons = [""] * n
         while owner.size:
-            outcomes = self._check(f_lo, f_hi)
+            outcomes, why = self._check(f_lo, f_hi)
             np.add.at(spent, owner, 1)
             unknown = []
             for k, outcome in enumerate(outcomes):
+                cell = owner[k]
                 if outcome == "verified":
-                    verified[owner[k]].append((f_lo[k], f_hi[k]))
-                elif outcome == "violated":
-                    violated[owner[k]] = True
-                else:
+                    verified[cell].append((f_lo[k], f_hi[k]))
+                    continue
+                if outcome == "violated" and not violated[cell]:
+                    violated[cell] = True
+                    reasons[cell] = why[k]
+                reasons[cell] = reasons[cell] or why[k]
+                if outcome == "unknown":
                     unknown.append(k)
             unknown_idx = np.asarray(unknown, dtype=int)
             if unknown_idx.size == 0:
@@ -187,5 +208,7 @@ class VerifyCells:
             else:
                 status = "unknown"
             reason = f"{fraction:.3g} of the cell's volume verified in {spent[i]} boxes"
+            if reasons[i]:
+                reason += f"; {reasons[i]}"
             results.append(CellResult(status, v_lo, v_hi, int(spent[i]), reason))
         return results

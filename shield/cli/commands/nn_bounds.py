@@ -39,7 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="comma-separated activations, for a torch state_dict (e.g. relu,relu,tanh)",
     )
     parser.add_argument("--taylor-order", type=int, default=2, metavar="K")
-    parser.add_argument("--bernstein-order", type=int, default=2, metavar="D")
+    parser.add_argument("--bernstein-order", type=int, default=1, metavar="D")
     parser.add_argument("--mode", choices=("optimized", "polar"), default="optimized")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 

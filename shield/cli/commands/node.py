@@ -67,6 +67,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from bus.node import install_early_stop_handlers
+
+    install_early_stop_handlers()  # a stop during the imports below is a clean stop
+
     from bus.config import ConfigError
     from bus.node import load_node_config
     from bus.session import BusConnectError

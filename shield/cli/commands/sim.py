@@ -25,7 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--initial-state",
         default=None,
         metavar="X,Y,Z,PSI,U,V,W,R",
-        help="8 comma-separated numbers: the docking state in the cage frame",
+        help="8 comma-separated numbers: the docking state in the cage frame "
+        "(write --initial-state=-1.5,0,0,0,0,0,0,0 when the first is negative)",
     )
     parser.add_argument("--config", default=None, help="sim settings (default configs/sim.toml)")
     parser.add_argument("--signing-key-file", default=None, help="MAVLink 2 signing key file")

@@ -14,6 +14,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--timesteps", type=int, default=175_000, help="environment steps")
     parser.add_argument("--seed", type=int, default=0, help="seed of TD3 and the env")
     parser.add_argument("--out", default=None, help="output folder (default policy/weights)")
+    parser.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=0,
+        help="also export the actor every N steps into OUT/checkpoints/step_N (0: never)",
+    )
     parser.add_argument("--progress", action="store_true", help="print rates every 50 episodes")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -25,7 +31,12 @@ def run(args: argparse.Namespace) -> int:
     from policy.actor import WEIGHTS_DIR
     from policy.train import TrainSettings, train
 
-    settings = TrainSettings(timesteps=args.timesteps, seed=args.seed)
+    if args.checkpoint_every < 0:
+        print("rovshield train: --checkpoint-every must be >= 0", file=sys.stderr)
+        return 2
+    settings = TrainSettings(
+        timesteps=args.timesteps, seed=args.seed, checkpoint_every=args.checkpoint_every
+    )
     result = train(settings, args.out or WEIGHTS_DIR, progress=args.progress and not args.json)
     summary = {
         "timesteps": settings.timesteps,

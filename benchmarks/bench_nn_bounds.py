@@ -1,0 +1,264 @@
+"""Benchmark `nn-bounds`: speed and tightness of network output bounds (one core, seeded).
+
+    python -m benchmarks.bench_nn_bounds [--quick]
+
+Times `network_output_bounds` on a 2x64 and a 2x256 ReLU actor (8 inputs, 4 outputs, tanh
+output; seeded random weights) for one box and for a batch of 1,000 boxes (half-width 0.05),
+in the optimized and the plain POLAR mode, median over repeated runs; reports the bound widths
+against interval bound propagation (IBP) and the POLAR mode, and the mean width ratios over
+the random problem set of the soundness tests. Writes benchmarks/results/nn_bounds.md.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+# one core, one BLAS thread (set before numpy loads its BLAS)
+for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_name, "1")
+
+import datetime as _datetime  # noqa: E402
+import statistics  # noqa: E402
+import subprocess  # noqa: E402
+import time  # noqa: E402
+from functools import partial  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from shield.reach.interval_propagation import interval_bounds  # noqa: E402
+from shield.reach.network import Network, network_forward, random_network  # noqa: E402
+from shield.reach.nn_reach import NetworkReachSettings, network_output_bounds  # noqa: E402
+
+RESULTS = Path(__file__).parent / "results" / "nn_bounds.md"
+HALF_WIDTH = 0.05
+N_BATCH = 1000
+TARGET_ONE_BOX_S = 0.3e-3
+TARGET_BATCH_S = 0.1
+TARGET_IBP_RATIO = 10.0
+TARGET_SPEEDUP = 5.0
+
+# the random problem set of tests/test_reach_nn_propagate.py
+PROBLEMS = [
+    (1, (8, 64, 64, 4), ("relu", "relu", "tanh"), 0.05),
+    (2, (4, 32, 32, 32, 2), ("relu", "relu", "relu", "affine"), 0.2),
+    (3, (3, 256, 2), ("relu", "affine"), 0.1),
+    (4, (2, 20, 20, 1), ("tanh", "tanh", "tanh"), 0.3),
+    (5, (2, 20, 20, 1), ("sigmoid", "sigmoid", "sigmoid"), 0.5),
+    (6, (5, 48, 48, 48, 48, 3), ("relu", "tanh", "sigmoid", "relu", "affine"), 0.05),
+    (7, (6, 128, 128, 1), ("sigmoid", "relu", "tanh"), 0.02),
+    (8, (4, 16, 16, 1), ("relu", "relu", "relu"), 1.5),
+]
+
+
+def _one_core() -> str:
+    try:
+        cpu = min(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {cpu})
+        return f"pinned to CPU {cpu}"
+    except (AttributeError, OSError):
+        return "not pinned"
+
+
+def _machine() -> str:
+    try:
+        out = subprocess.run(["lscpu"], capture_output=True, text=True, timeout=10).stdout
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    for line in out.splitlines():
+        if line.startswith("Model name:"):
+            return line.split(":", 1)[1].strip()
+    return "unknown"
+
+
+def _median_seconds(function, runs: int) -> tuple[float, float]:
+    """(median, minimum) wall time of `runs` calls."""
+    function()  # warm caches (basis tables, fits)
+    times = []
+    for _ in range(runs):
+        start = time.perf_counter()
+        function()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times), min(times)
+
+
+def _boxes(seed: int, n_inputs: int, count: int, half_width: float):
+    centre = np.random.default_rng(seed).uniform(-1.0, 1.0, size=(count, n_inputs))
+    return centre - half_width, centre + half_width
+
+
+def _check_sound(network: Network, lo, hi, lower, upper, seed: int) -> bool:
+    """Sampled outputs of the first 20 boxes lie in the bounds (a guard, not the test)."""
+    rng = np.random.default_rng(seed)
+    for box in range(min(20, lo.shape[0])):
+        x = lo[box] + (hi[box] - lo[box]) * rng.uniform(size=(2000, lo.shape[-1]))
+        y = network_forward(network, x)
+        if not (np.all(np.isfinite(lower[box])) and np.all(np.isfinite(upper[box]))):
+            return False
+        if np.any(y < lower[box] - 1e-12) or np.any(y > upper[box] + 1e-12):
+            return False
+    return True
+
+
+def _actor_rows(quick: bool) -> tuple[list[str], dict[str, float]]:
+    runs_one, runs_batch = (30, 3) if quick else (300, 9)
+    rows = []
+    figures: dict[str, float] = {}
+    for width in (64, 256):
+        network = random_network(0, (8, width, width, 4), ("relu", "relu", "tanh"))
+        lo1, hi1 = _boxes(1, 8, 1, HALF_WIDTH)
+        lo, hi = _boxes(2, 8, N_BATCH, HALF_WIDTH)
+        ibp_lo, ibp_hi = interval_bounds(network, lo, hi)
+        for taylor_order, bernstein_order in ((2, 1), (2, 2)):
+            widths = {}
+            times = {}
+            sound = True
+            for mode in ("optimized", "polar"):
+                settings = NetworkReachSettings(taylor_order, bernstein_order, mode)
+                lower, upper = network_output_bounds(network, lo, hi, settings)
+                sound &= _check_sound(network, lo, hi, lower, upper, 3)
+                widths[mode] = upper - lower
+                batch_runs = runs_batch if bernstein_order == 1 or mode == "optimized" else 3
+                times[mode] = (
+                    _median_seconds(
+                        partial(network_output_bounds, network, lo1, hi1, settings), runs_one
+                    ),
+                    _median_seconds(
+                        partial(network_output_bounds, network, lo, hi, settings), batch_runs
+                    ),
+                )
+            ibp_ratio = float(np.mean((ibp_hi - ibp_lo) / widths["optimized"]))
+            polar_ratio = float(np.mean(widths["polar"] / widths["optimized"]))
+            no_wider = bool(np.all(widths["optimized"] <= widths["polar"] * (1 + 1e-9)))
+            key = f"2x{width} K={taylor_order} D={bernstein_order}"
+            (one_opt, one_opt_min), (batch_opt, batch_opt_min) = times["optimized"]
+            (one_pol, one_pol_min), (batch_pol, batch_pol_min) = times["polar"]
+            figures[f"{key} one"] = one_opt
+            figures[f"{key} one min"] = one_opt_min
+            figures[f"{key} batch"] = batch_opt
+            figures[f"{key} batch min"] = batch_opt_min
+            figures[f"{key} ibp"] = ibp_ratio
+            figures[f"{key} speedup one"] = one_pol / one_opt
+            figures[f"{key} speedup batch"] = batch_pol / batch_opt
+            rows.append(
+                f"| {key} | {one_opt * 1e3:.3f} ({one_opt_min * 1e3:.3f}) "
+                f"| {one_pol * 1e3:.3f} ({one_pol_min * 1e3:.3f}) | {one_pol / one_opt:.2f} "
+                f"| {batch_opt * 1e3:.1f} ({batch_opt_min * 1e3:.1f}) "
+                f"| {batch_pol * 1e3:.1f} ({batch_pol_min * 1e3:.1f}) "
+                f"| {batch_pol / batch_opt:.2f} "
+                f"| {ibp_ratio:.2f} | {polar_ratio:.4f} | {'yes' if no_wider else 'NO'} "
+                f"| {'yes' if sound else 'NO'} |"
+            )
+            print(rows[-1], flush=True)
+    return rows, figures
+
+
+def _problem_rows() -> list[str]:
+    rows = []
+    for seed, sizes, activations, half_width in PROBLEMS:
+        network = random_network(seed, sizes, activations)
+        lo, hi = _boxes(100 + seed, sizes[0], 20, half_width)
+        ibp_lo, ibp_hi = interval_bounds(network, lo, hi)
+        cells = []
+        for taylor_order, bernstein_order in ((2, 1), (2, 2)):
+            opt = network_output_bounds(
+                network, lo, hi, NetworkReachSettings(taylor_order, bernstein_order, "optimized")
+            )
+            pol = network_output_bounds(
+                network, lo, hi, NetworkReachSettings(taylor_order, bernstein_order, "polar")
+            )
+            width = opt[1] - opt[0]
+            vs_ibp = np.mean(width / (ibp_hi - ibp_lo))
+            vs_polar = np.mean(width / (pol[1] - pol[0]))
+            cells.append(f"{vs_ibp:.3f} | {vs_polar:.3f}")
+        arch = " -> ".join(str(s) for s in sizes) + " " + "/".join(activations)
+        rows.append(f"| {seed} | {arch} | {half_width} | {cells[0]} | {cells[1]} |")
+        print(rows[-1], flush=True)
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    quick = "--quick" in argv
+    pinning = _one_core()
+    machine = _machine()
+    date = _datetime.datetime.now(_datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    actor_rows, figures = _actor_rows(quick)
+    problem_rows = _problem_rows()
+    one = figures["2x64 K=2 D=1 one"]
+    one_min = figures["2x64 K=2 D=1 one min"]
+    batch = figures["2x64 K=2 D=1 batch"]
+    batch_min = figures["2x64 K=2 D=1 batch min"]
+    load = os.getloadavg()
+    ibp = figures["2x64 K=2 D=1 ibp"]
+    speed_one = figures["2x64 K=2 D=1 speedup one"]
+    speed_batch = figures["2x64 K=2 D=1 speedup batch"]
+    speed_d2 = figures["2x64 K=2 D=2 speedup batch"]
+
+    def verdict(ok: bool) -> str:
+        return "met" if ok else "NOT met"
+
+    runs = "quick: 30 / 3" if quick else "300 (one box) / 9 (1,000 boxes; 3 for polar at D=2)"
+    lines = [
+        "# nn-bounds benchmark",
+        "",
+        "Reproduce: `.venv/bin/python -m benchmarks.bench_nn_bounds` (seeded; `--quick` for fewer"
+        " runs).",
+        "",
+        f"- Machine: {machine}, {os.cpu_count()} cores; run {pinning}, one BLAS thread.",
+        f"- Date: {date}. Runs: median of {runs}.",
+        "- The machine was shared with 7 other engineers' work while measuring (load average"
+        f" {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} on 2 cores at the end): absolute times are"
+        " noisy; the minima (in parentheses) show an unloaded core best; ratios within one run"
+        " are fairer.",
+        "- Problem: random seeded actor 8 -> W relu -> W relu -> 4 tanh, input boxes of half-width"
+        f" {HALF_WIDTH}, centres uniform in [-1, 1]^8; 1 box and a batch of {N_BATCH} boxes.",
+        "- K = Taylor order, D = Bernstein order. D = 1 keeps every model linear (fast path"
+        " `nn_linear`); D = 2 is the generic Taylor-model path.",
+        "",
+        "## Targets (2x64 actor, default settings K=2, D=1)",
+        "",
+        f"- one box < 0.3 ms: median {one * 1e3:.3f} ms (min {one_min * 1e3:.3f} ms),"
+        f" {verdict(one < TARGET_ONE_BOX_S)} by the median",
+        f"- 1,000 boxes < 0.1 s: median {batch:.4f} s (min {batch_min:.4f} s),"
+        f" {verdict(batch < TARGET_BATCH_S)} by the median",
+        f"- >= 10x tighter than IBP at half-width 0.05: {ibp:.2f}x, {verdict(ibp >= 10)}",
+        f"- optimized >= 5x faster than POLAR mode, bounds no wider: {speed_one:.2f}x (one box),"
+        f" {speed_batch:.2f}x (1,000 boxes) at D=1, {verdict(speed_batch >= TARGET_SPEEDUP)};"
+        f" at D=2 {speed_d2:.2f}x (1,000 boxes). Bounds no wider: see the table.",
+        "",
+        "## Actors: median seconds and width ratios",
+        "",
+        "Times: median (minimum).",
+        "",
+        "| actor, orders | one box opt [ms] | one box polar [ms] | speed-up | 1,000 opt [ms] "
+        "| 1,000 polar [ms] | speed-up | IBP width / opt | polar width / opt "
+        "| opt no wider | sampled sound |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+        *actor_rows,
+        "",
+        "## Tightness on the soundness-test problems (mean over 20 boxes and all outputs)",
+        "",
+        "Optimized-mode width divided by the IBP width and by the POLAR-mode width"
+        " (< 1 = tighter).",
+        "",
+        "| seed | network | half-width | D=1 vs IBP | D=1 vs polar | D=2 vs IBP | D=2 vs polar |",
+        "|---|---|---|---|---|---|---|",
+        *problem_rows,
+        "",
+        "Notes: on small sigmoid/tanh networks with small weights, IBP is nearly exact and the"
+        " Taylor-model bound is about as wide (the fit errors add to a range IBP already gets"
+        " right). The three-case law saves most where many neurons are stable and the fits are"
+        " costly (D >= 2, large batches); at D = 1 every fit is a cheap chord and the per-call"
+        " overhead dominates, so the speed-up is small.",
+        "",
+    ]
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text("\n".join(lines), encoding="utf-8")
+    print(f"wrote {RESULTS}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,5 @@
+"""`rovshield demo`: the whole on-vehicle system against the SITL stub, with and without the shield.
+
+launch.py starts the processes, missions.py flies the missions over the bus, report.py reads
+the MCAP logs back and draws the report.
+"""

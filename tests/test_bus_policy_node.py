@@ -1,0 +1,120 @@
+"""The policy node: proposals only from fresh valid estimates, over real processes."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bus import keys
+from bus.config import BUS_CONFIG_ENV, ConfigError, load_bus_config
+from bus.messages import Command, StateEstimate
+from bus.pubsub import Publisher, Received, Subscriber
+from bus.session import open_session
+from bus.testing import free_tcp_port, write_bus_config
+from policy.node import policy_settings, propose
+
+
+def _estimate(seq: int, valid: bool = True, age_s: float = 0.0, x: float = -2.0) -> StateEstimate:
+    mean = [x, 0.05, 0.0, 0.02, 0.1, 0.0, 0.0, 0.0]
+    return StateEstimate(
+        stamp=time.monotonic(),
+        seq=seq,
+        mean=mean,
+        covariance=np.eye(8) * 1e-4,
+        lower=[m - 0.05 for m in mean],
+        upper=[m + 0.05 for m in mean],
+        valid=valid,
+        age_s=age_s,
+    )
+
+
+class _Actor:
+    def __init__(self, out: list[float]) -> None:
+        self.out = np.array(out)
+        self.seen: list[np.ndarray] = []
+
+    def act(self, obs: object) -> np.ndarray:
+        self.seen.append(np.asarray(obs))
+        return self.out
+
+
+def test_propose_uses_the_mean_of_valid_fresh_estimates_only() -> None:
+    actor = _Actor([0.5, 0.0, -0.1, 0.2])
+    estimate = _estimate(1)
+    now = time.monotonic()
+    values, why = propose(actor, estimate, now, now + 0.05, max_age_s=0.3)
+    assert values == (0.5, 0.0, -0.1, 0.2) and why == ""
+    assert np.array_equal(actor.seen[-1], np.array(estimate.mean))
+    assert propose(actor, _estimate(2, valid=False), now, now, 0.3) == (None, "estimate invalid")
+    # Old: its own age (since the last marker fix) plus the time it waited here.
+    values, why = propose(actor, _estimate(3, age_s=0.2), now, now + 0.15, 0.3)
+    assert values is None and "old" in why
+    values, why = propose(_Actor([1.5, 0, 0, 0]), estimate, now, now, 0.3)
+    assert values is None and "[-1, 1]" in why
+    assert len(actor.seen) == 1  # the actor never ran on the refused estimates
+
+
+def test_shipped_actor_gives_a_command_in_range() -> None:
+    from policy.actor import load_actor
+
+    values, why = propose(load_actor(), _estimate(1), time.monotonic(), time.monotonic(), 0.3)
+    assert why == "" and values is not None and all(-1 <= v <= 1 for v in values)
+
+
+def test_policy_settings_validation() -> None:
+    assert policy_settings({}).max_estimate_age_s == 0.3
+    with pytest.raises(ConfigError, match="max_estimate_age_s"):
+        policy_settings({"node": {"max_estimate_age_s": 0}}, "p.toml")
+    with pytest.raises(ConfigError, match="unknown"):
+        policy_settings({"node": {"speed": 1}}, "p.toml")
+
+
+@pytest.mark.integration
+def test_policy_node_process_proposes_from_valid_estimates(tmp_path: Path) -> None:
+    from policy.actor import load_actor
+
+    bus_path = write_bus_config(tmp_path, free_tcp_port(), connect_timeout_s=5)
+    env = dict(os.environ, **{BUS_CONFIG_ENV: str(bus_path)})
+    repo = Path(__file__).resolve().parent.parent
+    procs = [
+        subprocess.Popen([sys.executable, "-m", "shield.cli", "node", "router"], env=env),
+        subprocess.Popen(
+            [sys.executable, "-m", "shield.cli", "node", "policy", "--config",
+             str(repo / "configs" / "policy.toml")],
+            env=env,
+        ),
+    ]  # fmt: skip
+    bus = load_bus_config(bus_path)
+    got: list[Received[Command]] = []
+    try:
+        with open_session(bus, "perception") as session:
+            Subscriber(session, keys.key("rov0", keys.POLICY_PROPOSAL), Command, got.append)
+            estimates = Publisher(
+                session, keys.key("rov0", keys.PERCEPTION_ESTIMATE), StateEstimate
+            )
+            deadline = time.monotonic() + 20
+            while not estimates.has_subscribers():
+                assert time.monotonic() < deadline, "policy node never subscribed"
+                time.sleep(0.05)
+            sent = []
+            for seq in range(6):
+                estimate = _estimate(seq, valid=seq % 2 == 0, x=-2.0 + 0.1 * seq)
+                estimates.put(estimate)
+                sent.append(estimate)
+                time.sleep(0.1)
+            time.sleep(0.3)
+    finally:
+        for process in reversed(procs):
+            process.terminate()
+        codes = [process.wait(timeout=10) for process in procs]
+    assert codes == [0, 0]
+    actor = load_actor()
+    expected = [tuple(actor.act(np.array(e.mean)).tolist()) for e in sent if e.valid]
+    assert [r.message.as_tuple() for r in got] == pytest.approx(expected)
+    assert all(r.message.source == "policy" for r in got)
