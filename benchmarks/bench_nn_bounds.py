@@ -73,8 +73,9 @@ def _machine() -> str:
 
 
 def _median_seconds(function, runs: int) -> tuple[float, float]:
-    """(median, minimum) wall time of `runs` calls."""
-    function()  # warm caches (basis tables, fits)
+    """(median, minimum) wall time of `runs` calls (after one warm-up call if runs > 1)."""
+    if runs > 1:
+        function()  # warm caches (basis tables, fits)
     times = []
     for _ in range(runs):
         start = time.perf_counter()
@@ -119,7 +120,9 @@ def _actor_rows(quick: bool) -> tuple[list[str], dict[str, float]]:
                 lower, upper = network_output_bounds(network, lo, hi, settings)
                 sound &= _check_sound(network, lo, hi, lower, upper, 3)
                 widths[mode] = upper - lower
-                batch_runs = runs_batch if bernstein_order == 1 or mode == "optimized" else 3
+                batch_runs = (
+                    runs_batch if bernstein_order == 1 else (3 if mode == "optimized" else 1)
+                )
                 times[mode] = (
                     _median_seconds(
                         partial(network_output_bounds, network, lo1, hi1, settings), runs_one
@@ -199,7 +202,11 @@ def main(argv: list[str] | None = None) -> int:
     def verdict(ok: bool) -> str:
         return "met" if ok else "NOT met"
 
-    runs = "quick: 30 / 3" if quick else "300 (one box) / 9 (1,000 boxes; 3 for polar at D=2)"
+    runs = (
+        "quick: 30 / 3"
+        if quick
+        else "300 (one box) / 9 (1,000 boxes at D=1; at D=2: 3 optimized, 1 polar)"
+    )
     lines = [
         "# nn-bounds benchmark",
         "",

@@ -1,6 +1,8 @@
 """Policy and plant speed: actor step latency (target < 0.2 ms), env step, batched rollouts.
 
-    .venv/bin/python -m benchmarks policy
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python -m benchmarks policy
+
+(OpenBLAS threads fight over the 2 shared cores; one thread is faster for these small matmuls.)
 
 Writes benchmarks/results/policy.md. Medians over repeated runs on a machine shared with
 other work (the numbers are upper bounds for an idle machine).
@@ -9,6 +11,7 @@ other work (the numbers are upper bounds for an idle machine).
 from __future__ import annotations
 
 import datetime
+import os
 import platform
 import statistics
 import time
@@ -80,7 +83,9 @@ def main() -> int:
         f"python {platform.python_version()}, numpy {np.__version__}, torch threads 1",
         "- runs: medians of 21 x 2000 (actor, one obs), 11 x 200 (batch, env), 1 x 10 periods "
         "(simulate); the machine was shared with other engineers' work while measuring.",
-        "- command: `.venv/bin/python -m benchmarks policy`",
+        "- command: `OPENBLAS_NUM_THREADS=1 .venv/bin/python -m benchmarks policy` "
+        f"(this run: OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')})",
+        f"- load average (1 min) when finished: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores",
         "",
         "| what | median | slowest run | unit | target |",
         "|---|---|---|---|---|",

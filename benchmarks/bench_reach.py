@@ -48,6 +48,7 @@ class Row:
     steps: str
     best: float
     median: float
+    cpu: float
     lower: np.ndarray
     upper: np.ndarray
     worst_miss: float
@@ -62,18 +63,19 @@ def run_spec(path: Path, runs: int) -> Row:
     spec = load_spec(path)
     problem = spec.to_problem()
     settings = spec.reach_settings()
-    times, result = [], None
+    times, cpu_times, result = [], [], None
     for _ in range(runs):
-        started = time.perf_counter()
+        started, cpu_started = time.perf_counter(), time.process_time()
         result = reach(problem, settings)
         times.append(time.perf_counter() - started)
+        cpu_times.append(time.process_time() - cpu_started)
     assert result is not None
     rng = np.random.default_rng(0)
     starts = sample_initial_states(problem.initial_lo, problem.initial_hi, 300, rng)
     with np.errstate(all="ignore"):
         sim = simulate_batch(problem, starts, substeps=50)
     worst = -np.inf
-    for step in range(result.steps_done + 1):
+    for step in range(1, result.steps_done + 1):
         index = np.nonzero(sim.step_of_sample == step)[0][-1]
         points = sim.states[:, index]
         miss = np.maximum(result.lower[step] - points, points - result.upper[step])
@@ -82,7 +84,8 @@ def run_spec(path: Path, runs: int) -> Row:
     if spec.name == "b6-tora-relu":
         reached = float(sim.states[:, -1, 0].max())
         note = (
-            f"simulated x0 reaches {reached:.4f}; our upper bound {result.upper[-1, 0]:.4f}, "
+            f"simulated x0 reaches {reached:.5f} at step 10; our upper bound "
+            f"{result.upper[-1, 0]:.5f}, "
             f"POLAR's {POLAR_TORA_RELU_X0_UPPER} (misses it)"
         )
     if spec.name == "acc-relu":
@@ -93,6 +96,7 @@ def run_spec(path: Path, runs: int) -> Row:
         steps=f"{result.steps_done}/{spec.steps}",
         best=min(times),
         median=statistics.median(times),
+        cpu=min(cpu_times),
         lower=result.lower[-1],
         upper=result.upper[-1],
         worst_miss=worst,
@@ -112,8 +116,13 @@ class _LinearPlant:
         return [state[1], state[0] * -1.0 + state[1] * -0.5 + control[0]]
 
 
-def symbolic_remainder_experiment(steps: int = 10) -> list[tuple[int, np.ndarray, np.ndarray]]:
-    """Widths relative to the simulated width: (step, plain ratio (2,), symbolic ratio (2,))."""
+def symbolic_remainder_experiment(
+    half_width: float = 0.5, steps: int = 10
+) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    """Widths relative to the simulated width: (step, plain ratio (2,), symbolic ratio (2,)).
+
+    Initial box: centre (1, 0), the given half-width in both states.
+    """
     from shield.reach.closed_loop import ClosedLoopProblem, ReachSettings, reach
     from shield.reach.network import Layer, Network
     from shield.reach.simulate import sample_initial_states, simulate_batch
@@ -127,7 +136,13 @@ def symbolic_remainder_experiment(steps: int = 10) -> list[tuple[int, np.ndarray
         )
     )
     problem = ClosedLoopProblem(
-        _LinearPlant(), network, (0, 1), np.array([0.5, -0.5]), np.array([1.5, 0.5]), 0.1, steps
+        _LinearPlant(),
+        network,
+        (0, 1),
+        np.array([1.0 - half_width, -half_width]),
+        np.array([1.0 + half_width, half_width]),
+        0.1,
+        steps,
     )
     starts = sample_initial_states(problem.initial_lo, problem.initial_hi, 3000, rng)
     sim = simulate_batch(problem, starts, substeps=10)
@@ -153,7 +168,7 @@ def _box(lower: np.ndarray, upper: np.ndarray, count: int) -> str:
     return ", ".join(f"[{lo:.5f}, {hi:.5f}]" for lo, hi in pairs)
 
 
-def write_report(rows: list[Row], experiment, runs: int) -> str:
+def write_report(rows: list[Row], experiments: dict, runs: int) -> str:
     now = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     lines = [
         "# Closed-loop reachability on the shared benchmarks",
@@ -162,18 +177,23 @@ def write_report(rows: list[Row], experiment, runs: int) -> str:
         f"{platform.processor() or 'cpu'}), Python {platform.python_version()}, "
         f"numpy {np.__version__}; {runs} runs per spec (best and median wall time of "
         "`reach`, settings as `rovshield verify` uses them: Taylor order 4, Bernstein order 4, "
-        "sub-step <= 0.0625 s, 32 symbols per box). The machine was shared with seven other "
-        "engineers' work while measuring, so times are noisy upper bounds. POLAR figures are "
+        "fixed sub-steps <= 0.125 s (period / 2^k), 32 symbols per box, boxes bounded on 2^k "
+        "sub-domains). The machine was shared with seven other "
+        f"engineers' work while measuring (1-min load average {os.getloadavg()[0]:.1f} at the "
+        "end, on 2 cores), so wall times are "
+        "noisy upper bounds; `cpu s` is this process's CPU time (best run). POLAR figures are "
         "those of ../shared/benchmarks/README.md (same kind of machine, one run each).",
         "",
         "Soundness: every step's box contains all 300 RK4-simulated trajectories (h = period/50) "
-        "from random initial states and the box corners (`worst miss` < 0 means inside); the "
+        "from random initial states and the box corners (`worst miss`: the largest distance "
+        "of a simulated state outside its box over steps 1..K, < 0 means all inside); the "
         "test suite checks the same with solve_ivp RK45 at rtol 1e-10, and whole-period boxes "
         "at intermediate times.",
         "",
-        "| spec | verdict | steps | best s | median s | POLAR s | time ratio POLAR/ours | "
-        "final box (ours) | widths ours | widths POLAR | width ratio ours/POLAR | worst miss |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| spec | verdict | steps | best s | median s | cpu s | POLAR s | "
+        "time ratio POLAR/ours (best wall) | final box (ours) | widths ours | widths POLAR | "
+        "width ratio ours/POLAR | worst miss |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
         polar_time, polar_box = POLAR.get(row.name, (float("nan"), None))
@@ -189,6 +209,7 @@ def write_report(rows: list[Row], experiment, runs: int) -> str:
             polar_text, ratio = "-", "-"
         lines.append(
             f"| {row.name} | {row.verdict} | {row.steps} | {row.best:.3f} | {row.median:.3f} | "
+            f"{row.cpu:.3f} | "
             f"{polar_time:.2f} | {polar_time / row.best:.1f}x | "
             f"{_box(row.lower, row.upper, shown)} | "
             f"{', '.join(f'{w:.5f}' for w in widths[:shown])} | {polar_text} | {ratio} | "
@@ -200,17 +221,24 @@ def write_report(rows: list[Row], experiment, runs: int) -> str:
         "## Symbolic remainder (2x64 ReLU network, linear plant x' = y, y' = -x - 0.5y + u)",
         "",
         "Box width at step k divided by the width of 3000 simulated trajectories (10 steps "
-        "of 0.1 s, initial box [0.5, 1.5] x [-0.5, 0.5], random weights, seed 3). Plain: "
-        "interval remainders everywhere (network and integration); symbolic: each fitted "
-        "neuron's remainder and each integration sub-step's remainder become symbols.",
+        "of 0.1 s, initial box centred at (1, 0), random weights, seed 3). Plain: interval "
+        "remainders everywhere (network and integration); symbolic: each fitted neuron's "
+        "remainder and each integration sub-step's remainder become symbols.",
         "",
-        "| step | plain x | plain y | symbolic x | symbolic y |",
-        "|---|---|---|---|---|",
     ]
-    for step, plain, symbolic in experiment:
-        lines.append(
-            f"| {step} | {plain[0]:.2f} | {plain[1]:.2f} | {symbolic[0]:.2f} | {symbolic[1]:.2f} |"
-        )
+    for half_width, experiment in experiments.items():
+        lines += [
+            f"Initial box half-width {half_width}:",
+            "",
+            "| step | plain x | plain y | symbolic x | symbolic y |",
+            "|---|---|---|---|---|",
+        ]
+        for step, plain, symbolic in experiment:
+            lines.append(
+                f"| {step} | {plain[0]:.2f} | {plain[1]:.2f} | {symbolic[0]:.2f} | "
+                f"{symbolic[1]:.2f} |"
+            )
+        lines.append("")
     lines += [
         "",
         "Reproduce: `.venv/bin/python -m benchmarks reach` (writes this file).",
@@ -232,11 +260,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{row.name}: {row.verdict} {row.steps} best {row.best:.3f} s, "
               f"worst miss {row.worst_miss:.2e} {row.note}", flush=True)  # fmt: skip
         rows.append(row)
-    experiment = symbolic_remainder_experiment()
-    for step, plain, symbolic in experiment:
-        print(f"symbolic remainder step {step}: plain {plain}, symbolic {symbolic}")
+    experiments = {w: symbolic_remainder_experiment(w) for w in (0.5, 0.1)}
+    for width, experiment in experiments.items():
+        for step, plain, symbolic in experiment:
+            print(f"symbolic remainder (half-width {width}) step {step}: plain {plain}, "
+                  f"symbolic {symbolic}")  # fmt: skip
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(write_report(rows, experiment, args.runs))
+    RESULTS.write_text(write_report(rows, experiments, args.runs))
     print(f"wrote {RESULTS}")
     return 0 if all(r.verdict == "verified" and r.worst_miss <= 0 for r in rows) else 1
 

@@ -36,9 +36,14 @@ def random_start_states(n: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def docking_trajectories(
-    n_runs: int, steps: int, rng: np.random.Generator, dt: float
+    n_runs: int, steps: int, rng: np.random.Generator, dt: float, controller: str = "approach"
 ) -> np.ndarray:
-    """States (n_runs, steps + 1, 8) at the control instants of noisy approach runs."""
+    """States (n_runs, steps + 1, 8) at the control instants of docking runs.
+
+    controller "approach": a noisy proportional approach (random gains and a slow command
+    wobble, so the runs accelerate in every axis); "policy": the shipped TD3 actor
+    (policy.actor.load_actor), acting on the true state.
+    """
     from shield.plant import load_vehicle
 
     simulate = _plant_simulate()
@@ -68,7 +73,14 @@ def docking_trajectories(
         command += wobble * np.sin(0.7 * t + phase)
         return np.clip(command, -1.0, 1.0)
 
-    result = simulate(random_start_states(n_runs, rng), approach, steps, load_vehicle(), dt)
+    policy_fn = approach
+    if controller == "policy":
+        from policy.actor import load_actor
+
+        policy_fn = load_actor().act
+    elif controller != "approach":
+        raise ValueError(f"controller {controller!r}: expected 'approach' or 'policy'")
+    result = simulate(random_start_states(n_runs, rng), policy_fn, steps, load_vehicle(), dt)
     return result.states
 
 
@@ -146,6 +158,7 @@ def evaluate(
     frames: int,
     seed: int,
     steps_per_run: int = 100,
+    controller: str = "approach",
 ) -> EvaluationReport:
     """Render `frames` frames along docking runs and score the pipeline against the truth."""
     from perception.pipeline import Perception
@@ -154,7 +167,7 @@ def evaluate(
     rng = np.random.default_rng(seed)
     dt = 1.0 / settings.camera.fps
     n_runs = max(1, math.ceil(frames / steps_per_run))
-    trajectories = docking_trajectories(n_runs, steps_per_run - 1, rng, dt)
+    trajectories = docking_trajectories(n_runs, steps_per_run - 1, rng, dt, controller)
     report = EvaluationReport(target=settings.interval.coverage)
     for run in range(n_runs):
         perception = Perception(settings)

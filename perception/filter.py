@@ -8,6 +8,10 @@ sigma_a = process_accel_fraction * (the vehicle's max acceleration per axis).
 Measurement: z = (x, y, z, psi) = H s + n, H = [I 0], n ~ N(0, R(range, viewing angle)).
 Innovations are gated by a chi-square test (4 dof); a run of gated detections restarts the
 filter from the newest measurement (the old estimate was wrong, not the new ones).
+After a gap without measurements (the marker was lost for longer than `gap_s`) the prediction
+uses the worst case instead: acceleration std max_accel / k, so that the prior is as wide as
+the published interval was (k sigma = the bounded-acceleration widening) and a stale velocity
+cannot be "confirmed" by the first new position. After `timeout_s` the filter restarts.
 """
 
 from __future__ import annotations
@@ -66,15 +70,29 @@ class FilterSnapshot:
 class DockingKalman:
     """filterpy.kalman.KalmanFilter with the docking process model, gating and restart."""
 
-    def __init__(self, settings: FilterSettings) -> None:
+    def __init__(
+        self,
+        settings: FilterSettings,
+        *,
+        timeout_s: float = math.inf,
+        gap_s: float = math.inf,
+        k: float = 3.0,
+    ) -> None:
+        """timeout_s: restart after this long without a measurement; gap_s: a longer pause
+        is a lost-marker gap (worst-case prediction); k: the interval's sigma multiplier."""
         from filterpy.kalman import KalmanFilter
         from scipy.stats import chi2
 
         self.settings = settings
+        self.timeout_s = timeout_s
+        self.gap_s = gap_s
         self._kf = KalmanFilter(dim_x=N_FILTER, dim_z=N_MEAS)
         self._kf.H = np.hstack([np.eye(N_MEAS), np.zeros((N_MEAS, N_MEAS))])
         self._accel_std = settings.process_accel_fraction * np.array(
             [*settings.max_accel_m_s2, settings.max_yaw_accel_rad_s2]
+        )
+        self._worst_accel_std = (
+            np.array([*settings.max_accel_m_s2, settings.max_yaw_accel_rad_s2]) / k
         )
         self._gate = float(chi2.ppf(settings.gate_probability, N_MEAS))
         self._rejections = 0
@@ -111,11 +129,17 @@ class DockingKalman:
         dt = stamp - self.snapshot.stamp
         if not dt >= 0.0:
             return f"measurement time {stamp} is before the last update {self.snapshot.stamp}"
+        if dt > self.timeout_s:
+            self._initialise(z, r, stamp)
+            return None
+        accel_std = self._accel_std
+        if dt > self.gap_s:
+            accel_std = np.maximum(accel_std, self._worst_accel_std)
         kf = self._kf
         kf.x = self.snapshot.mean.reshape(N_FILTER, 1).copy()
         kf.P = self.snapshot.covariance.copy()
         kf.F = transition(dt)
-        kf.Q = process_noise(dt, self._accel_std)
+        kf.Q = process_noise(dt, accel_std)
         # x = F x ;  P = F P F' + Q
         kf.predict()
         # Yaw innovation on the circle: bring z_psi within pi of the prediction.

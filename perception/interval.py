@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -68,6 +69,7 @@ class Estimate:
         return (self.lower <= state) & (state <= self.upper)
 
 
+@lru_cache(maxsize=16)
 def bonferroni_k(coverage: float, n_states: int = 8) -> float:
     """k with P(|N(0,1)| <= k) = 1 - (1 - coverage) / n_states."""
     from scipy.stats import norm

@@ -19,7 +19,12 @@ from perception.config import PerceptionSettings
 from perception.detection import MarkerDetector
 from perception.filter import DockingKalman
 from perception.frames import frame_to_gray
-from perception.interval import Estimate, invalid_estimate, observation_interval
+from perception.interval import (
+    Estimate,
+    bonferroni_k,
+    invalid_estimate,
+    observation_interval,
+)
 from perception.pose import PoseMeasurement, estimate_pose
 
 __all__ = ["FrameResult", "Perception"]
@@ -46,7 +51,13 @@ class Perception:
     def __init__(self, settings: PerceptionSettings) -> None:
         self.settings = settings
         self.detector = MarkerDetector(settings.marker)
-        self.filter = DockingKalman(settings.filter)
+        # A pause of more than 2.5 frame periods is a lost-marker gap (see DockingKalman).
+        self.filter = DockingKalman(
+            settings.filter,
+            timeout_s=settings.interval.timeout_s,
+            gap_s=2.5 / settings.camera.fps,
+            k=bonferroni_k(settings.interval.coverage),
+        )
         self._last_stamp = -math.inf
 
     def estimate_at(self, stamp: float) -> Estimate:
@@ -66,7 +77,12 @@ class Perception:
         if gray is None:
             return self.reject(reason, float(stamp))
         self._last_stamp = float(stamp)
-        return self.process_gray(gray, float(stamp))
+        try:
+            return self.process_gray(gray, float(stamp))
+        except Exception as error:  # noqa: BLE001 - a frame must never take the node down
+            # OpenCV or linear-algebra breakdowns on a strange frame: drop the frame, loudly.
+            log.exception("frame processing failed")
+            return self.reject(f"processing failed: {type(error).__name__}: {error}", stamp)
 
     def process_gray(self, gray: np.ndarray, stamp: float) -> FrameResult:
         """Run a validated grayscale frame (see perception.frames)."""

@@ -28,6 +28,8 @@ __all__ = ["PoseMeasurement", "estimate_pose", "reprojection_rms"]
 
 GAUSS_NEWTON_ITERATIONS = 6
 FINITE_STEP = 1e-6
+# A refinement step longer than this (m or rad) means the start was wrong, not close.
+MAX_STEP = 1.0
 
 
 @dataclass(frozen=True)
@@ -60,8 +62,12 @@ def reprojection_rms(
 
 def _refine_four_dof(
     pose: np.ndarray, corners: np.ndarray, camera: CameraModel, points: np.ndarray
-) -> np.ndarray:
-    """Gauss-Newton over (x, y, z, psi) minimising |project(pose) - corners|^2."""
+) -> np.ndarray | None:
+    """Gauss-Newton over (x, y, z, psi) minimising |project(pose) - corners|^2.
+
+    None when it breaks down (non-finite numbers, a step of more than MAX_STEP); the caller
+    then has no pose for this solution.
+    """
     target = corners.reshape(-1)
     pose = pose.copy()
     for _ in range(GAUSS_NEWTON_ITERATIONS):
@@ -72,8 +78,15 @@ def _refine_four_dof(
             step = np.zeros(4)
             step[j] = FINITE_STEP
             jacobian[:, j] = (_project(pose + step, camera, points) - base) / FINITE_STEP
+        if not (np.all(np.isfinite(residual)) and np.all(np.isfinite(jacobian))):
+            return None
         # delta = -(J^T J)^-1 J^T r
-        delta, *_ = np.linalg.lstsq(jacobian, -residual, rcond=None)
+        try:
+            delta, *_ = np.linalg.lstsq(jacobian, -residual, rcond=None)
+        except np.linalg.LinAlgError:
+            return None
+        if not np.all(np.isfinite(delta)) or np.max(np.abs(delta)) > MAX_STEP:
+            return None
         pose += delta
         if np.max(np.abs(delta)) < 1e-9:
             break
@@ -120,12 +133,16 @@ def estimate_pose(
         pose, roll, pitch = vehicle_pose_from_marker(r_km, tvec.reshape(3), camera, marker)
         if max(abs(roll), abs(pitch)) > settings.max_tilt_rad:
             continue
+        if not np.all(np.isfinite(pose)):
+            continue
         pose = _refine_four_dof(pose, corners, camera, points)
+        if pose is None:
+            continue
         error = reprojection_rms(pose, corners, camera, marker)
-        if np.all(np.isfinite(pose)) and (best is None or error < best[0]):
+        if math.isfinite(error) and (best is None or error < best[0]):
             best = (error, pose)
     if best is None:
-        return "every PnP solution is tilted beyond max_tilt_deg"
+        return "no PnP solution is level (max_tilt_deg) and refines to a finite pose"
     error, pose = best
     if error > settings.max_reprojection_error_px:
         return f"reprojection error {error:.2f} px > {settings.max_reprojection_error_px} px"

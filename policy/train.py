@@ -185,3 +185,54 @@ def plot_training_curve(episodes: list[tuple[int, float, str]], path: Path, titl
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def plot_progress_log(
+    progress_path: Path,
+    path: Path,
+    title: str,
+    shipped_step: int | None = None,
+    checkpoints: dict[int, float] | None = None,
+) -> None:
+    """Training curve from the `--progress` lines ("t=T episodes=E docked=D/50 collision=C/50",
+    rates over the last 50 episodes of exploration-noise training); `checkpoints` maps a step
+    to the docking rate of that checkpoint's actor on the operational profile (no noise)."""
+    import re
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pattern = re.compile(r"t=(\d+) episodes=\d+ docked=(\d+)/50 collision=(\d+)/50")
+    rows = [
+        tuple(map(int, m.groups()))
+        for m in map(pattern.match, progress_path.read_text().splitlines())
+        if m
+    ]
+    t = np.array([r[0] for r in rows])
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.plot(t, [r[1] / 50 for r in rows], color="C2", label="docked (training, last 50 episodes)")
+    ax.plot(
+        t, [r[2] / 50 for r in rows], color="C3", label="collision (training, last 50 episodes)"
+    )
+    if checkpoints:
+        steps = sorted(checkpoints)
+        ax.plot(
+            steps,
+            [checkpoints[s] for s in steps],
+            "ko",
+            label="checkpoint: docked, operational profile",
+        )
+    if shipped_step is not None:
+        ax.axvline(
+            shipped_step, color="grey", ls="--", label=f"shipped actor (step {shipped_step})"
+        )
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("rate")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(title)
+    ax.legend(loc="center right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

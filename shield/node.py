@@ -24,8 +24,11 @@ def main(config: NodeConfig) -> int:
     from shield.runtime.settings import load_shield_settings
 
     torch.set_num_threads(1)
-    settings = load_shield_settings(config.settings.get("shield_config"))
-    shield = Shield(settings)
+    settings = load_shield_settings(config.config_path or None)
+    node_table = config.settings.get("node", {}) if config.settings else {}
+    # passthrough: forward fresh proposals unverified. Only for the demo's "no shield" baseline.
+    passthrough = bool(node_table.get("passthrough", False))
+    shield = Shield(settings, passthrough=passthrough)
     with run_node(config) as node:
         estimates = node.subscriber(keys.PERCEPTION_ESTIMATE, StateEstimate)
         proposals = node.subscriber(keys.POLICY_PROPOSAL, Command)

@@ -11,7 +11,7 @@ import threading
 import time
 
 from bus import keys
-from bus.messages import SimTruth
+from bus.messages import MissionEvent, SimTruth
 from bus.node import NodeConfig, run_node
 from sim_stub.vehicle_sim import VehicleSim
 
@@ -27,6 +27,7 @@ def truth_message(sim: VehicleSim, now: float, seq: int) -> SimTruth:
         collided=bool(sim.collided),
         docked=bool(sim.docked),
         sim_time_s=float(sim.time_s),
+        mission_id=str(sim.mission_id),
     )
 
 
@@ -53,6 +54,18 @@ def main(config: NodeConfig) -> int:
             collisions.put(truth_message(sim, time.monotonic(), collisions.next_seq()))
 
         sim = VehicleSim(settings, load_plant_model())
+
+        def on_mission(received) -> None:
+            # A mission start moves the vehicle to its initial state (the demo's missions).
+            event: MissionEvent = received.message
+            if event.event != "start":
+                return
+            try:
+                sim.request_reset(event.initial_state, event.mission_id)
+            except ValueError as err:
+                node.set_status("warn", f"mission {event.mission_id} refused: {err}")
+
+        node.subscriber(keys.MISSION, MissionEvent, callback=on_mission)
         server = SimServer(settings, sim, on_collision=on_collision)
         thread = threading.Thread(target=server.serve_forever, name="sim-mavlink", daemon=True)
         thread.start()

@@ -114,6 +114,7 @@ class VehicleSim:
     last_manual_control: tuple[int, int, int, int, float] | None = None  # x, y, z, r, time
     collided: bool = False
     docked: bool = False
+    mission_id: str = ""
 
     def __post_init__(self) -> None:
         s = self.settings
@@ -132,6 +133,7 @@ class VehicleSim:
         self._last_gcs_heartbeat: float | None = None
         self._depth_target = self.state[2]
         self._last_contact = -math.inf
+        self._pending_reset: tuple[list[float], str] | None = None
         if self.plant.collides(self.state):
             raise ValueError(f"initial state {self.state} already touches the cage")
 
@@ -188,10 +190,36 @@ class VehicleSim:
             self.counters.disarm_events += 1
             self._emit((severity, text))
 
+    def request_reset(self, state: tuple[float, ...], mission_id: str) -> None:
+        """Move the vehicle to `state` at the next physics step (a mission start).
+
+        Safe to call from another thread: the request is one attribute assignment and step()
+        applies it between physics steps. A state that is not finite, not 8 long or touches
+        the cage is refused with ValueError and changes nothing.
+        """
+        new_state = [float(v) for v in state]
+        if len(new_state) != 8 or not all(math.isfinite(v) for v in new_state):
+            raise ValueError(f"reset state must be 8 finite numbers, got {state!r}")
+        if self.plant.collides(new_state):
+            raise ValueError(f"reset state {new_state} touches the cage")
+        self._pending_reset = (new_state, str(mission_id))
+
+    def _apply_reset(self) -> None:
+        pending = self._pending_reset
+        if pending is None:
+            return
+        self._pending_reset = None
+        self.state, self.mission_id = pending
+        self.collided = False
+        self.docked = self.plant.docked(self.state)
+        self._last_contact = -math.inf
+        self._depth_target = self.state[2]
+
     # -- time ------------------------------------------------------------------------------
 
     def step(self) -> None:
         """Advance one physics step: failsafes, mode controller, plant, collision."""
+        self._apply_reset()
         s = self.settings
         dt = s.physics_dt_s
         self._check_failsafes()

@@ -15,7 +15,9 @@ from sim_stub.env import BlueROVDockEnv
 CAGE = load_cage()
 
 
+@pytest.mark.filterwarnings("ignore:.*Box observation space m.*infinity")
 def test_check_env_passes():
+    # the docking state is unbounded (yaw is not wrapped), hence the infinite Box bounds
     check_env(BlueROVDockEnv(), skip_render_check=True)
 
 

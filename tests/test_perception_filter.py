@@ -97,3 +97,20 @@ def test_lost_interval_holds_a_worst_case_accelerating_truth() -> None:
             state[4:6] = velocity[:2]
             estimate = observation_interval(kf.snapshot, t0 + age, settings, SETTINGS.interval)
             assert estimate.contains(state).all(), (age, sign)
+
+
+def test_after_a_gap_the_prior_is_worst_case_and_after_the_timeout_a_restart() -> None:
+    k = 3.84
+    kf = DockingKalman(SETTINGS.filter, timeout_s=1.5, gap_s=0.25, k=k)
+    sigma = np.full(4, 0.01)
+    for step in range(20):
+        kf.update(np.array([-1.5 + 0.1 * step * 0.1, 0.0, 0.0, 0.0]), sigma, 0.1 * step)
+    before = kf.snapshot
+    # Reacquired after 1 s: the stale velocity must not be trusted more than the worst case.
+    kf.update(np.array([-1.2, 0.0, 0.0, 0.0]), sigma, before.stamp + 1.0)
+    a = SETTINGS.filter.max_accel_m_s2[0]
+    assert np.sqrt(kf.snapshot.covariance[4, 4]) > 0.5 * a * 1.0 / k
+    # After the timeout the old estimate is dropped: a fresh start with rates unknown.
+    kf.update(np.array([-1.0, 0.0, 0.0, 0.0]), sigma, kf.snapshot.stamp + 2.0)
+    assert kf.snapshot.updates == 1
+    assert kf.snapshot.covariance[4, 4] == SETTINGS.filter.max_speed_m_s**2 / 3.0

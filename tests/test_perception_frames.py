@@ -118,3 +118,19 @@ def test_any_array_is_validated_without_raising(height, width, channels, dtype, 
         assert reason
     else:
         assert good and gray.shape == (480, 640) and gray.dtype == np.uint8 and reason == ""
+
+
+def test_a_failure_inside_processing_drops_the_frame_not_the_node(monkeypatch) -> None:
+    perception = Perception(SETTINGS)
+    frames = good_frames(3)
+    assert perception.process(frames[0], 0.0).estimate.valid
+
+    def broken(_gray):
+        raise np.linalg.LinAlgError("SVD did not converge")
+
+    monkeypatch.setattr(perception.detector, "detect", broken)
+    result = perception.process(frames[1], 0.1)
+    assert not result.frame_ok and not result.estimate.valid
+    assert "LinAlgError" in result.note
+    monkeypatch.undo()
+    assert perception.process(frames[2], 0.2).estimate.valid

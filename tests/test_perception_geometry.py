@@ -63,7 +63,7 @@ def test_pose_rejects_corners_that_fit_no_square() -> None:
     result = estimate_pose(
         Detection(corners, "apriltag"), SETTINGS.camera, SETTINGS.marker, SETTINGS.detection
     )
-    assert isinstance(result, str) and ("reprojection" in result or "tilted" in result)
+    assert isinstance(result, str) and ("reprojection" in result or "level" in result)
 
 
 @settings(max_examples=300, deadline=None)

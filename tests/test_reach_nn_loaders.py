@@ -199,6 +199,9 @@ def test_onnx_and_torch_errors(tmp_path: Path) -> None:
         load_network(tmp_path / "conv.onnx")
 
     seq = torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.ELU(), torch.nn.Linear(4, 1))
+    torch.save(seq, tmp_path / "elu.pt")
+    with pytest.raises(NetworkFormatError, match="elu.pt: unsupported module 1: ELU"):
+        load_network(tmp_path / "elu.pt")
     torch.save(seq.state_dict(), tmp_path / "sd.pt")
     with pytest.raises(NetworkFormatError, match="needs an activation list"):
         load_network(tmp_path / "sd.pt")

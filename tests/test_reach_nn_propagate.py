@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from shield.reach import TaylorModel, affine, bound
+from shield.reach import TaylorModel, affine, bound, evaluate
 from shield.reach.interval_propagation import interval_bounds
 from shield.reach.network import Layer, Network, network_forward, random_network
 from shield.reach.nn_reach import NetworkReachSettings, network_output_bounds, propagate_network
@@ -98,16 +98,21 @@ def test_output_map_and_batch_shapes() -> None:
     _assert_contains(tm_lo[1, 3], tm_hi[1, 3], outputs)
 
 
-def test_three_case_law_exact_cases() -> None:
-    """Stably inactive neurons give exactly 0; stably active ones the input model unchanged."""
+@pytest.mark.parametrize("bernstein_order", [1, 2])
+def test_three_case_law_exact_cases(bernstein_order: int) -> None:
+    """Stably inactive neurons give exactly 0; stably active ones the input model unchanged
+    (order 1 runs the linear fast path, whose affine rounding bound differs by ulps)."""
     network = Network((Layer(np.array([[1.0, 0.0], [0.0, 1.0]]), np.array([-5.0, 5.0]), "relu"),))
     lo, hi = np.array([[-1.0, -1.0]]), np.array([[1.0, 1.0]])
     box = TaylorModel.from_box(lo, hi, 2)
-    tm = propagate_network(network, box, NetworkReachSettings())
+    tm = propagate_network(network, box, NetworkReachSettings(bernstein_order=bernstein_order))
     pre = affine(network.layers[0].weight, box, network.layers[0].bias)
     assert np.all(tm.data[0, 0] == 0.0) and tm.rem_lo[0, 0] == 0.0 and tm.rem_hi[0, 0] == 0.0
     np.testing.assert_array_equal(tm.data[0, 1], pre.data[0, 1])
-    assert tm.rem_lo[0, 1] == pre.rem_lo[0, 1] and tm.rem_hi[0, 1] == pre.rem_hi[0, 1]
+    if bernstein_order == 2:
+        assert tm.rem_lo[0, 1] == pre.rem_lo[0, 1] and tm.rem_hi[0, 1] == pre.rem_hi[0, 1]
+    else:
+        assert -1e-14 < tm.rem_lo[0, 1] <= 0.0 <= tm.rem_hi[0, 1] < 1e-14
     assert tm.coeffs[0, 1, 0] == 5.0
 
 
@@ -154,3 +159,24 @@ def test_invalid_inputs() -> None:
         NetworkReachSettings(mode="fast")
     with pytest.raises(ValueError, match="bernstein_order"):
         NetworkReachSettings(bernstein_order=0)
+
+
+@pytest.mark.parametrize("bernstein_order", [1, 2])
+@pytest.mark.parametrize("mode", ["optimized", "polar"])
+def test_nonlinear_input_models(bernstein_order: int, mode: str) -> None:
+    """Input models of degree 2 (as in the closed loop): outputs at sampled domain points
+    t lie in the bound of the propagated models."""
+    network = random_network(21, (3, 24, 24, 2), ("relu", "tanh", "affine"))
+    rng = np.random.default_rng(21)
+    centre = rng.uniform(-0.5, 0.5, size=(4, 3))
+    box = TaylorModel.from_box(centre - 0.2, centre + 0.2, 3)
+    # x_i + 0.3 x_{i+1}^2: a genuinely nonlinear input set
+    squares = box * box
+    inputs = box + 0.3 * squares[:, [1, 2, 0]]
+    assert inputs.degree == 2
+    settings = NetworkReachSettings(3, bernstein_order, mode)
+    out_lo, out_hi = bound(propagate_network(network, inputs, settings))
+    t = rng.uniform(-1.0, 1.0, size=(N_SAMPLES, 3))
+    for row in range(4):
+        points = evaluate(inputs[row], t[:, None, :])  # (N_SAMPLES, 3) input values
+        _assert_contains(out_lo[row], out_hi[row], network_forward(network, points))

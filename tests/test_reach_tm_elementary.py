@@ -161,3 +161,19 @@ def test_ops_namespaces_have_the_same_names() -> None:
     assert TM_OPS.sin(0.3) == NUMPY_OPS.sin(0.3)
     assert NUMPY_OPS.signed_square(-2.0) == -4.0
     assert NUMPY_OPS.sigmoid(-800.0) == pytest.approx(0.0)
+
+
+def test_sin_and_cos_of_one_model_share_powers_and_stay_sound() -> None:
+    rng = np.random.default_rng(5)
+    basis = MonomialBasis.get(2, 4)
+    x = random_tm(rng, basis, (3, 2), 2, 1, 0.5, 0.01)
+    t, eps = sample_points(rng, x, 40)
+    xv = sample_values(rng, x, t, eps)
+    s1, c1 = el.sin(x), el.cos(x)
+    # A model with the same coefficients but another remainder must not reuse the powers.
+    y = TaylorModel(x.coeffs, x.symbols, x.rem_lo - 0.2, x.rem_hi + 0.2, basis)
+    yv = sample_values(rng, y, t, eps)
+    assert_encloses(s1, np.sin(xv), t, eps)
+    assert_encloses(c1, np.cos(xv), t, eps)
+    assert_encloses(el.cos(y), np.cos(yv), t, eps)
+    assert_encloses(el.sin(y), np.sin(yv), t, eps)

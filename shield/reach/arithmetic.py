@@ -202,8 +202,7 @@ def affine(W: Any, tm: TaylorModel, b: Any = None) -> TaylorModel:
         tm: Taylor models with batch shape (*batch, n_in).
         b: (n_out,) bias or None.
     Returns:
-        Models (*batch, n_out). For a batched tm the result's data may be a transposed
-        (non-contiguous) view: that is the layout the next affine map reads without a copy.
+        Models (*batch, n_out).
     """
     W = np.asarray(W, dtype=np.float64)
     if W.ndim != 2 or tm.ndim < 1 or W.shape[1] != tm.shape[-1]:
@@ -211,10 +210,7 @@ def affine(W: Any, tm: TaylorModel, b: Any = None) -> TaylorModel:
     n_in = W.shape[1]
     abs_w_t, w_pos_t, w_neg_t = _weight_parts(W)
     # y_o = sum_i W_oi x_i (+ b_o), on coefficients and symbols together.
-    if tm.data.ndim == 2:
-        data = W @ tm.data
-    else:
-        data = np.tensordot(tm.data, W, axes=([-2], [1])).swapaxes(-1, -2)
+    data = np.matmul(W, tm.data)
     # Magnitudes of all the dot products' terms, per output model.
     magnitude = np.abs(tm.data).sum(axis=-1)
     has_rem = _has_remainder(tm)

@@ -13,6 +13,7 @@ callers which bounds are usable (a verdict must be "unknown" where it is False).
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -65,22 +66,25 @@ def bound(tm: TaylorModel) -> tuple[np.ndarray, np.ndarray]:
     c0 = data[..., 0]
     rest = data[..., 1:]
     absolute = np.abs(rest)
-    even = tm.basis.even_mask[1 : tm.n_coeffs]
-    if even.any():
-        # Even monomials range over [0, 1]; odd monomials and symbols over [-1, 1].
-        odd_f = np.concatenate([(~even).astype(np.float64), np.ones(tm.n_symbols)])
-        even_f = np.concatenate([even.astype(np.float64), np.zeros(tm.n_symbols)])
-        odd_part = absolute @ odd_f
-        hi = c0 + odd_part + np.maximum(rest, 0.0) @ even_f
-        lo = c0 - odd_part + np.minimum(rest, 0.0) @ even_f
-        magnitude = absolute.sum(axis=-1)
+    if tm.degree >= 2:
+        # Even monomials range over [0, 1]; odd monomials and symbols over [-1, 1]:
+        # hi = c0 + sum_odd |c| + sum_even max(c, 0), with max(c, 0) = (c + |c|) / 2 (and
+        # min(c, 0) = (c - |c|) / 2), so three passes over the data suffice.
+        columns = _bound_columns(tm.basis, tm.n_coeffs, tm.n_symbols)
+        sums = absolute @ columns  # (..., 3): sum_odd |c|, sum_even |c|, sum |c|
+        even_signed = rest @ columns[:, 1]
+        odd_part = sums[..., 0]
+        hi = c0 + odd_part + 0.5 * (even_signed + sums[..., 1])
+        lo = c0 - odd_part + 0.5 * (even_signed - sums[..., 1])
+        magnitude = sums[..., 2]
     else:
         odd_part = absolute.sum(axis=-1)
         hi = c0 + odd_part
         lo = c0 - odd_part
         magnitude = odd_part
-    # Each endpoint is a sum of M + S + 1 terms (the remainder included).
-    n_terms = data.shape[-1] + 1
+    # Each endpoint is a sum of at most 2 (M + S) + 2 terms of magnitude <= |c_m| (the
+    # remainder included).
+    n_terms = 2 * data.shape[-1] + 2
     magnitude = magnitude + np.abs(c0) + np.maximum(-tm.rem_lo, tm.rem_hi)
     err = rounding.accumulated_error(magnitude, n_terms, 1)
     lo = rounding.add_down(lo + tm.rem_lo, -err)
@@ -90,6 +94,18 @@ def bound(tm: TaylorModel) -> tuple[np.ndarray, np.ndarray]:
         lo = np.where(bad, -np.inf, lo)
         hi = np.where(bad, np.inf, hi)
     return lo, hi
+
+
+@lru_cache(maxsize=256)
+def _bound_columns(basis: MonomialBasis, n_coeffs: int, n_symbols: int) -> np.ndarray:
+    """(n_coeffs - 1 + n_symbols, 3) 0/1 columns: odd monomials and symbols, even monomials,
+    all."""
+    even = basis.even_mask[1:n_coeffs]
+    odd = np.concatenate([(~even).astype(np.float64), np.ones(n_symbols)])
+    even_f = np.concatenate([even.astype(np.float64), np.zeros(n_symbols)])
+    columns = np.stack([odd, even_f, np.ones_like(odd)], axis=1)
+    columns.setflags(write=False)
+    return columns
 
 
 def is_finite(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:

@@ -21,6 +21,7 @@ signed_square and clip are in :mod:`shield.reach.piecewise` and re-exported here
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Callable
 from fractions import Fraction
 from functools import cache
@@ -30,11 +31,10 @@ import numpy as np
 
 from shield.reach import interval_functions as ivf
 from shield.reach import rounding
-from shield.reach.arithmetic import scale, where
-from shield.reach.bounds import bound, is_finite
-from shield.reach.compose import compose_univariate
+from shield.reach.arithmetic import align_all, scale, where
+from shield.reach.bounds import bound, is_finite, poly_range
 from shield.reach.piecewise import clip, signed_square
-from shield.reach.products import square, tm_mul
+from shield.reach.products import multiply, square, tm_mul
 from shield.reach.taylor_model import TaylorModel
 
 __all__ = [
@@ -90,6 +90,60 @@ class _Prepared:
             )
 
 
+# Powers h, h^2, ..., h^k of centred models, per input model (sin and cos of one angle, as the
+# plant computes them, share them). Keyed by id and checked by a weak reference; models are
+# immutable by convention, so the powers stay valid while the model lives.
+_POWER_CACHE: dict[tuple[int, ...], tuple[weakref.ref, list[TaylorModel]]] = {}
+_POWER_CACHE_SIZE = 64
+
+
+def _centred_powers(tm: TaylorModel, order: int) -> list[TaylorModel]:
+    """[h, h^2, ..., h^order] for h = tm - c (c = tm's constant term)."""
+    # The key includes the identities of the arrays, so re-assigning them misses the cache.
+    key = (id(tm), id(tm.data), id(tm.rem_lo), id(tm.rem_hi))
+    entry = _POWER_CACHE.get(key)
+    if entry is not None and entry[0]() is tm and len(entry[1]) >= order:
+        return entry[1][:order]
+    # h = x - c: the same model with the constant term removed (exact).
+    data = tm.data.copy()
+    data[..., 0] = 0.0
+    h = TaylorModel._unsafe(data, tm.n_coeffs, tm.rem_lo, tm.rem_hi, tm.basis, tm.degree)
+    h_range = poly_range(h.coeffs, h.basis) if h.degree >= 2 else None
+    powers = [h]
+    for _ in range(order - 1):
+        powers.append(multiply(powers[-1], h, h_range))
+    if len(_POWER_CACHE) >= _POWER_CACHE_SIZE:
+        _POWER_CACHE.clear()
+    _POWER_CACHE[key] = (weakref.ref(tm), powers)
+    return powers
+
+
+def _linear_combination(
+    constant: np.ndarray, weights: list[np.ndarray], models: list[TaylorModel]
+) -> TaylorModel:
+    """constant + sum_j weights[j] * models[j] (per-model weights), one fused, sound step."""
+    aligned = align_all(models)
+    first = aligned[0]
+    stacked = np.stack([m.data for m in aligned])  # (K, *batch, width)
+    w = np.stack(np.broadcast_arrays(*weights))  # (K, *batch)
+    # c = sum_j w_j d_j: a dot product of K terms per coefficient.
+    data = np.einsum("k...,k...w->...w", w, stacked)
+    data[..., 0] += constant
+    abs_w = np.abs(w)
+    magnitude = np.einsum("k...,k...->...", abs_w, np.abs(stacked).sum(axis=-1))
+    magnitude = magnitude + np.abs(constant)
+    err = rounding.accumulated_error(magnitude, len(models) + 1, stacked.shape[-1])
+    lo = -err
+    hi = err
+    for wj, m in zip(weights, aligned, strict=True):
+        r_lo, r_hi = rounding.interval_scale(wj, m.rem_lo, m.rem_hi)
+        lo = rounding.add_down(lo, r_lo)
+        hi = rounding.add_up(hi, r_hi)
+    return TaylorModel._unsafe(
+        data, first.n_coeffs, np.minimum(lo, 0.0), np.maximum(hi, 0.0), first.basis, first.degree
+    )
+
+
 def _expand(prep: _Prepared, derivs_at_c: list[Interval], deriv_range: Interval) -> TaylorModel:
     """Taylor expansion at c with Lagrange remainder (see module docstring).
 
@@ -98,16 +152,13 @@ def _expand(prep: _Prepared, derivs_at_c: list[Interval], deriv_range: Interval)
     """
     tm = prep.tm
     order = tm.basis.order
-    # h = x - c: the same model with the constant term removed (exact).
-    data = tm.data.copy()
-    data[..., 0] = 0.0
-    h = TaylorModel._unsafe(data, tm.n_coeffs, tm.rem_lo, tm.rem_hi, tm.basis, tm.degree)
     h_lo = rounding.add_down(prep.lo, -prep.c)
     h_hi = rounding.add_up(prep.hi, -prep.c)
     h_max = np.maximum(-h_lo, h_hi)
 
     mids = []
     coeff_err = np.zeros(tm.shape)
+    h_pow = np.ones(tm.shape)  # upper bound of |h|^j
     for j, (d_lo, d_hi) in enumerate(derivs_at_c):
         # a_j = f^(j)(c) / j!
         fact = float(factorial(j))
@@ -116,10 +167,11 @@ def _expand(prep: _Prepared, derivs_at_c: list[Interval], deriv_range: Interval)
         mid = 0.5 * (a_lo + a_hi)
         rad = np.maximum(rounding.up(a_hi - mid), rounding.up(mid - a_lo))
         mids.append(mid)
-        h_pow = rounding.interval_power(h_max, h_max, j)[1]
+        if j:
+            h_pow = rounding.mul_up(h_pow, h_max)
         coeff_err = rounding.add_up(coeff_err, rounding.mul_up(rad, h_pow))
-    poly = np.stack(np.broadcast_arrays(*mids), axis=-1)
-    result = compose_univariate(poly, h)
+    # sum_j a_j h^j with the powers of h (shared with other functions of the same model)
+    result = _linear_combination(mids[0], mids[1:], _centred_powers(tm, order))
 
     # Lagrange term f^(k+1)(xi) / (k+1)! h^(k+1).
     fact = float(factorial(order + 1))
@@ -171,8 +223,8 @@ def _sin_cos(tm: TaylorModel, phase: int) -> TaylorModel:
     """sin (phase 0) or cos (phase 1): f^(j) = sin(x + (j + phase) pi / 2)."""
     prep = _Prepared(tm)
     order = tm.basis.order
-    s_c = ivf.sin_range(prep.c, prep.c)
-    c_c = ivf.cos_range(prep.c, prep.c)
+    s_c = ivf.sin_point(prep.c)
+    c_c = ivf.cos_point(prep.c)
     cycle_at_c = [s_c, c_c, _neg(s_c), _neg(c_c)]
     s_r = ivf.sin_range(prep.lo, prep.hi)
     c_r = ivf.cos_range(prep.lo, prep.hi)

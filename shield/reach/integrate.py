@@ -70,7 +70,7 @@ class IntegrationSettings:
     inflation: float = 1.5
     refinements: int = 1
     symbolize_substeps: bool = True
-    adaptive: bool = True
+    adaptive: bool = False
     ratio_high: float = 3e-3
     ratio_low: float = 3e-5
 

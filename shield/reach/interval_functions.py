@@ -50,6 +50,18 @@ def sin_range(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return _periodic_range(lo, hi, np.sin, 0.5 * np.pi, -0.5 * np.pi)
 
 
+def sin_point(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Enclosure of sin(x) at points x."""
+    lo, hi = rounding.libm_enclosure(np.sin(x))
+    return np.maximum(lo, -1.0), np.minimum(hi, 1.0)
+
+
+def cos_point(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Enclosure of cos(x) at points x."""
+    lo, hi = rounding.libm_enclosure(np.cos(x))
+    return np.maximum(lo, -1.0), np.minimum(hi, 1.0)
+
+
 def cos_range(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Range of cos over [lo, hi]."""
     return _periodic_range(lo, hi, np.cos, 0.0, np.pi)

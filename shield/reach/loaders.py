@@ -354,6 +354,12 @@ def load_torch(path: str | Path, *, activations: Sequence[str] | None = None) ->
         torch.nn.Sigmoid,
         torch.nn.Identity,
         torch.nn.Flatten,
+        # harmless modules we do not support: allowed so that the error can name them
+        torch.nn.ELU,
+        torch.nn.LeakyReLU,
+        torch.nn.Softplus,
+        torch.nn.GELU,
+        torch.nn.Dropout,
     ]
     try:
         with torch.serialization.safe_globals(allowed):

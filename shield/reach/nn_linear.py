@@ -130,12 +130,9 @@ def linear_activation(
         if not all_finite:
             keep &= np.isfinite(hi)
             fitted = ~(keep | ((hi <= 0.0) & np.isfinite(lo)))
-        G = pre.G * keep[..., None]
-        rad = pre.rad * keep
     else:
+        keep = None
         fitted = np.ones(lo.shape, dtype=bool)
-        G = np.zeros_like(pre.G)
-        rad = np.zeros_like(pre.rad)
     if all_finite:
         index = np.flatnonzero(fitted)
         broken = index[:0]
@@ -143,9 +140,21 @@ def linear_activation(
         finite = np.isfinite(lo) & np.isfinite(hi)
         index = np.flatnonzero(fitted & finite)
         broken = np.flatnonzero(fitted & ~finite)
-    G_flat = G.reshape(R * N, C)
+    # new symbols: the fitted models of a row get consecutive new columns after the C old ones
+    n_new = 0
+    if symbolic and index.size:
+        rows = index // N
+        counts = np.bincount(rows, minlength=R)
+        rank = np.arange(index.size) - (np.cumsum(counts) - counts)[rows]
+        n_new = int(counts.max())
+    G = np.zeros((R, N, C + n_new))
+    if keep is not None:
+        np.multiply(pre.G, keep[..., None], out=G[..., :C])
+        rad = pre.rad * keep
+    else:
+        rad = np.zeros_like(pre.rad)
+    G_flat = G.reshape(R * N, C + n_new)
     rad_flat = rad.reshape(R * N)
-    new_block = None
     if index.size:
         a, b = lo.reshape(-1)[index], hi.reshape(-1)[index]
         lam, mu, err_lo, err_hi = _order_one_fits(name, a, b)
@@ -161,29 +170,15 @@ def linear_activation(
             np.abs(sub).sum(axis=-1) + np.abs(sub[:, 0]) + np.abs(shift), C + 3
         )
         carried = rounding.mul_up(np.abs(lam), pre.rad.reshape(R * N)[index])
-        G_flat[index] = sub
+        G_flat[index, :C] = sub
         if symbolic:
             rad_flat[index] = carried
-            new_block = _new_symbols(index, R, N, rounding.add_up(half, op_error))
+            G_flat[index, C + rank] = rounding.add_up(half, op_error)
         else:
             rad_flat[index] = rounding.sum_up(carried, half, op_error)
     if broken.size:
         _unbounded(name, G_flat, rad_flat, broken)
-    G = G_flat.reshape(R, N, C)
-    if new_block is not None:
-        G = np.concatenate([G, new_block.reshape(R, N, -1)], axis=-1)
-    return LinearModels(G, rad_flat.reshape(R, N))
-
-
-def _new_symbols(index: np.ndarray, R: int, N: int, radius: np.ndarray) -> np.ndarray:
-    """(R * N, K) block: the fitted models of a row get consecutive new symbol columns."""
-    rows = index // N
-    counts = np.bincount(rows, minlength=R)
-    starts = np.cumsum(counts) - counts
-    rank = np.arange(index.size) - starts[rows]
-    block = np.zeros((R * N, int(counts.max())))
-    block[index, rank] = radius
-    return block
+    return LinearModels(G, rad)
 
 
 def _unbounded(name: str, G: np.ndarray, rad: np.ndarray, index: np.ndarray) -> None:

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from shield.reach import nn_linear, rounding
-from shield.reach.arithmetic import add_constant, affine, relayout, scale
+from shield.reach.arithmetic import add_constant, affine, relayout, scale, where
 from shield.reach.bernstein import MAX_ORDER, bernstein_fit
 from shield.reach.bounds import bound
 from shield.reach.compose import compose_univariate
@@ -63,12 +63,16 @@ class NetworkReachSettings:
     mode: "optimized" (three-case ReLU law) or "polar" (fit every neuron).
     symbolic: carry each fitted neuron's remainder as a new symbol (POLAR-Express's
         symbolic remainder) instead of an interval, so later layers keep its sign.
+    smooth_fit: "bernstein", or "best": in optimized mode on the generic path, tanh/sigmoid
+        neurons also get the Taylor expansion at the centre (shield.reach.elementary) and
+        keep whichever model has the narrower bound (both are sound).
     """
 
     taylor_order: int = 2
     bernstein_order: int = 1
     mode: str = "optimized"
     symbolic: bool = True
+    smooth_fit: str = "bernstein"
 
     def __post_init__(self) -> None:
         if not 1 <= int(self.taylor_order) <= 10:
@@ -77,6 +81,8 @@ class NetworkReachSettings:
             raise ValueError(f"bernstein_order {self.bernstein_order} outside 1..{MAX_ORDER}")
         if self.mode not in MODES:
             raise ValueError(f"mode {self.mode!r} is not one of {MODES}")
+        if self.smooth_fit not in ("bernstein", "best"):
+            raise ValueError(f"smooth_fit {self.smooth_fit!r} is not 'bernstein' or 'best'")
 
 
 def propagate_network(
@@ -353,6 +359,14 @@ def _fit_and_compose(
             rem_hi = rem_hi.copy()
             rem_lo[flat] = np.minimum(rounding.down(const_lo[flat] - middle), 0.0)
             rem_hi[flat] = np.maximum(rounding.up(const_hi[flat] - middle), 0.0)
-    return TaylorModel._unsafe(
+    fitted = TaylorModel._unsafe(
         data, composed.n_coeffs, rem_lo, rem_hi, composed.basis, composed.degree
     )
+    if name != "relu" and settings.smooth_fit == "best" and settings.mode == "optimized":
+        from shield.reach import elementary
+
+        expanded = getattr(elementary, name)(sub)
+        fit_lo, fit_hi = bound(fitted)
+        exp_lo, exp_hi = bound(expanded)
+        return where((exp_hi - exp_lo) < (fit_hi - fit_lo), expanded, fitted)
+    return fitted

@@ -46,7 +46,7 @@ class TaylorModel:
         degree: polynomial degree in use (<= basis.order); n_coeffs = basis.prefix_size(degree).
     """
 
-    __slots__ = ("data", "rem_lo", "rem_hi", "basis", "degree", "n_coeffs")
+    __slots__ = ("data", "rem_lo", "rem_hi", "basis", "degree", "n_coeffs", "__weakref__")
     __array_priority__ = 1000.0  # numpy defers `array * tm` to TaylorModel.__rmul__
     __array_ufunc__ = None  # and never turns a model into an object array (np.sin(tm) fails)
 

@@ -17,6 +17,7 @@ Each period (DESIGN.md, issue 7):
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -63,9 +64,18 @@ class Shield:
 
     network: the policy as a shield.reach Network (default: the shipped actor);
     params / cage: the plant (default: configs/bluerov2.toml, configs/cage.toml).
+    passthrough: approve every fresh proposal WITHOUT verification - only for the demo's
+    "no shield" comparison; stale or invalid inputs still fail closed.
     """
 
-    def __init__(self, settings: ShieldSettings, network=None, params=None, cage=None) -> None:
+    def __init__(
+        self,
+        settings: ShieldSettings,
+        network=None,
+        params=None,
+        cage=None,
+        passthrough: bool = False,
+    ) -> None:
         from policy.actor import actor_network
         from shield.plant import BlueROVDynamics, load_cage, load_vehicle
         from shield.plant.box_check import CageCollisionCheck
@@ -73,6 +83,7 @@ class Shield:
         from shield.reach.properties import SafeSetProperty
 
         self.settings = settings
+        self.passthrough = passthrough
         self.params = params if params is not None else load_vehicle()
         self.cage = cage if cage is not None else load_cage()
         self.dynamics = BlueROVDynamics(self.params)
@@ -90,31 +101,70 @@ class Shield:
             stop_when_unproven=True,
         )
         self._seq = 0
+        self._recent_sent: deque[np.ndarray] = deque(maxlen=3)
 
     # -- verification -------------------------------------------------------------------
-    def aged_box(self, estimate: StateEstimate, now: float) -> tuple[np.ndarray, np.ndarray]:
-        """The estimate's interval widened to contain the state at `now`.
+    def recent_command_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """Hull of the commands that can be acting now: the last few sent, and neutral
+        (the driver's dead-man). Before anything was sent: any command."""
+        if not self._recent_sent:
+            return -np.ones(4), np.ones(4)
+        commands = np.vstack([*self._recent_sent, NEUTRAL])
+        return commands.min(axis=0), commands.max(axis=0)
 
-        Over an age T with body speeds inside the interval and |acceleration| <= a:
-        |dx|, |dy| <= (max|u| + max|v| + a T) T; |dz| <= (max|w| + a T) T;
-        |dpsi| <= (max|r| + a_r T) T; velocities change by at most a T.
+    def derivative_bounds(
+        self,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        command_lo: np.ndarray | None = None,
+        command_hi: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Sound bounds of the state derivative over the state box and the command box
+        (default: any command in [-1, 1]^4).
+
+        The plant's one state_derivative, evaluated on a first-order Taylor model over the
+        12 variables (8 states, 4 commands) and range-bounded (outward rounded).
+        """
+        from shield.reach import TaylorModel, bound
+        from shield.reach.ops import TM_OPS
+
+        command_lo = -np.ones(4) if command_lo is None else command_lo
+        command_hi = np.ones(4) if command_hi is None else command_hi
+        box_lo = np.concatenate([lo, command_lo])
+        box_hi = np.concatenate([hi, command_hi])
+        variables = TaylorModel.from_box(box_lo, box_hi, 1)
+        components = [variables[i] for i in range(12)]
+        derivative = self.dynamics.rhs(components[:8], components[8:], TM_OPS)
+        bounds = [bound(d) for d in derivative]
+        return (
+            np.array([float(b[0]) for b in bounds]),
+            np.array([float(b[1]) for b in bounds]),
+        )
+
+    def aged_box(self, estimate: StateEstimate, now: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """The estimate's interval widened to contain the state at `now`, or None.
+
+        A-priori enclosure: if F bounds the derivative over a guess box G (for the commands
+        that can be acting: recent_command_box), and X0 + [0, T] F lies inside G, then every
+        state over the age T lies in X0 + [0, T] F. None when that cannot be shown (the
+        estimate is too old for its speeds).
         """
         lo = np.asarray(estimate.lower, dtype=float)
         hi = np.asarray(estimate.upper, dtype=float)
         age = max(0.0, now - estimate.stamp)
         if age == 0.0:
             return lo, hi
-        speed = np.maximum(np.abs(lo[4:]), np.abs(hi[4:]))  # max |u|, |v|, |w|, |r|
-        accel = np.asarray(self.settings.max_acceleration, dtype=float)  # surge, sway, heave, yaw
-        a_horizontal = max(accel[0], accel[1])
-        grow = np.empty(8)
-        grow[0] = grow[1] = (speed[0] + speed[1] + a_horizontal * age) * age
-        grow[2] = (speed[2] + accel[2] * age) * age
-        grow[3] = (speed[3] + accel[3] * age) * age
-        grow[4:] = accel * age
-        # the widening itself is rounded: pad by a relative ulp-scale margin
-        grow = grow * (1 + 1e-12) + 1e-12
-        return lo - grow, hi + grow
+        margin = np.asarray(self.settings.age_margin, dtype=float)
+        guess_lo, guess_hi = lo - margin, hi + margin
+        d_lo, d_hi = self.derivative_bounds(guess_lo, guess_hi, *self.recent_command_box())
+        # X0 + [0, T] F, rounded outward by a relative margin far above float64 error
+        new_lo = lo + age * np.minimum(d_lo, 0.0)
+        new_hi = hi + age * np.maximum(d_hi, 0.0)
+        pad = 1e-12 * (1.0 + np.abs(new_lo) + np.abs(new_hi))
+        new_lo, new_hi = new_lo - pad, new_hi + pad
+        if np.all(new_lo >= guess_lo) and np.all(new_hi <= guess_hi):
+            return new_lo, new_hi
+        return None
 
     def check(
         self, lo: np.ndarray, hi: np.ndarray, command: np.ndarray, held: str | None = None
@@ -190,8 +240,30 @@ class Shield:
                 "neutral_unverified",
                 _UNVERIFIED,
             )
-        lo, hi = self.aged_box(inp.estimate, inp.now)  # type: ignore[arg-type]
+        aged = self.aged_box(inp.estimate, inp.now)  # type: ignore[arg-type]
+        if aged is None:
+            return self._finish(
+                inp,
+                started,
+                "fail_closed",
+                "state estimate too old to bound the state now: neutral",
+                NEUTRAL,
+                "neutral_unverified",
+                _UNVERIFIED,
+            )
+        lo, hi = aged
         proposal_problem = self.proposal_problem(inp)
+        if proposal_problem is None and self.passthrough:
+            proposal = np.asarray(inp.proposal.as_tuple(), dtype=float)  # type: ignore[union-attr]
+            return self._finish(
+                inp,
+                started,
+                "approve",
+                "passthrough: NOT verified (no-shield baseline)",
+                proposal,
+                "",
+                _UNVERIFIED,
+            )
         if proposal_problem is None:
             proposal = np.asarray(inp.proposal.as_tuple(), dtype=float)  # type: ignore[union-attr]
             outcome = self.check(lo, hi, proposal)
@@ -231,6 +303,7 @@ class Shield:
                 _UNVERIFIED,
             )
             reason = f"deadline overrun ({compute_ms:.1f} ms > {self.settings.deadline_ms} ms)"
+        self._recent_sent.append(np.asarray(command, dtype=float))
         source = "shield" if verdict == "approve" else f"fallback:{fallback}"
         sent = Command.from_values(command, stamp=inp.now, seq=self._seq, source=source)
         return ShieldDecision(

@@ -35,7 +35,7 @@ class ShieldSettings:
     mode: str = "optimized"
     substeps: int = 1
     observation_noise: tuple[float, ...] = (0.03,) * N_STATES
-    max_acceleration: tuple[float, float, float, float] = (1.5, 1.5, 1.5, 3.0)
+    age_margin: tuple[float, ...] = (0.3, 0.3, 0.3, 0.3, 0.5, 0.5, 0.5, 1.5)
     fallbacks: tuple[FallbackCandidate, ...] = (FallbackCandidate("neutral", (0.0, 0.0, 0.0, 0.0)),)
 
     @property
@@ -69,6 +69,6 @@ def load_shield_settings(path: str | Path | None = None) -> ShieldSettings:
         mode=cfg.choice("verification.mode", ("optimized", "polar")),
         substeps=cfg.integer("verification.substeps", 1, 64),
         observation_noise=cfg.numbers("verification.observation_noise", N_STATES, 0.0, 10.0),
-        max_acceleration=cfg.numbers("verification.max_acceleration", 4, 0.0, 100.0),  # type: ignore[arg-type]
+        age_margin=cfg.numbers("verification.age_margin", N_STATES, 0.0, 100.0),
         fallbacks=tuple(fallbacks),
     )

@@ -26,6 +26,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--marker-kind", choices=("apriltag", "qr"), default=None, help="override cage.toml"
     )
     parser.add_argument(
+        "--controller",
+        choices=("approach", "policy"),
+        default="approach",
+        help="what drives the simulated runs: a noisy approach controller or the shipped policy",
+    )
+    parser.add_argument(
         "--calibrate",
         type=int,
         default=0,
@@ -67,7 +73,13 @@ def run(args: argparse.Namespace) -> int:
         return _calibrate(settings, effects, args)
     from perception.evaluation import evaluate
 
-    report = evaluate(settings, effects, args.frames, args.seed).as_json()
+    try:
+        report = evaluate(
+            settings, effects, args.frames, args.seed, controller=args.controller
+        ).as_json()
+    except (FileNotFoundError, ValueError) as error:
+        print(f"perception-eval: {error}", file=sys.stderr)
+        return 2
     if args.json:
         print(json.dumps(report))
         return 0

@@ -1,0 +1,198 @@
+"""The runtime shield's decision: fail closed, approve only what is verified, sound reach boxes."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+import pytest
+
+from bus.messages import Command, StateEstimate
+from shield.plant import load_cage, load_vehicle
+from shield.plant.config_io import ConfigError
+from shield.plant.simulate import simulate
+from shield.reach.network import network_forward, random_network
+from shield.runtime.decision import DecisionInput, Shield, held_command_network
+from shield.runtime.settings import ShieldSettings, load_shield_settings
+
+HALF = np.array([0.02, 0.02, 0.02, 0.02, 0.01, 0.01, 0.01, 0.01])
+
+
+def _settings(**changes) -> ShieldSettings:
+    base = dataclasses.replace(
+        load_shield_settings(), horizon_steps=3, deadline_ms=1e6, observation_noise=(0.005,) * 8
+    )
+    return dataclasses.replace(base, **changes)
+
+
+@pytest.fixture(scope="module")
+def policy():
+    # A gentle policy: small weights, so its commands vary little over a small box.
+    return random_network(3, (8, 16, 4), ("relu", "tanh"), gain=0.3)
+
+
+def _estimate(mean, now, half=HALF, valid=True) -> StateEstimate:
+    mean = np.asarray(mean, dtype=float)
+    return StateEstimate(
+        stamp=now,
+        seq=1,
+        mean=tuple(mean),
+        covariance=tuple(map(tuple, np.diag(half**2))),
+        lower=tuple(mean - half),
+        upper=tuple(mean + half),
+        valid=valid,
+        age_s=0.0,
+    )
+
+
+def _proposal(values, now) -> Command:
+    return Command.from_values(np.asarray(values, dtype=float), stamp=now, seq=2, source="policy")
+
+
+FAR = [-2.0, 0.0, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0]  # 2 m in front of the opening, slow
+NEAR_BACK_WALL = [0.45, 0.0, 0.0, 0.0, 0.6, 0.0, 0.0, 0.0]  # inside, heading for the back wall
+
+
+def test_no_estimate_invalid_or_stale_fails_closed_to_neutral(policy) -> None:
+    shield = Shield(_settings(), network=policy)
+    now = time.monotonic()
+    cases = {
+        "no state estimate": None,
+        "flagged invalid": _estimate(FAR, now, valid=False),
+        "stale": _estimate(FAR, now - 1.0),
+    }
+    for expected, estimate in cases.items():
+        decision = shield.decide(DecisionInput(estimate, _proposal([0.5, 0, 0, 0], now), now))
+        assert decision.verdict == "fail_closed", expected
+        assert expected in decision.reason
+        assert decision.sent.as_tuple() == (0.0, 0.0, 0.0, 0.0)
+        assert not decision.verified
+
+
+def test_stale_proposal_fails_closed_to_a_verified_fallback(policy) -> None:
+    shield = Shield(_settings(), network=policy)
+    now = time.monotonic()
+    decision = shield.decide(
+        DecisionInput(_estimate(FAR, now), _proposal([1, 0, 0, 0], now - 1), now)
+    )
+    assert decision.verdict == "fail_closed"
+    assert "proposal stale" in decision.reason
+    assert decision.verified and decision.fallback == shield.settings.fallbacks[0].name
+    assert decision.sent.as_tuple() == pytest.approx(shield.settings.fallbacks[0].command)
+
+
+def test_far_from_the_cage_a_gentle_proposal_is_approved_and_its_boxes_are_sound(policy) -> None:
+    shield = Shield(_settings(), network=policy)
+    now = time.monotonic()
+    estimate = _estimate(FAR, now)
+    proposal = np.array([0.3, 0.0, 0.0, 0.0])
+    decision = shield.decide(DecisionInput(estimate, _proposal(proposal, now), now))
+    assert decision.verdict == "approve", decision.reason
+    assert decision.verified and len(decision.reach_lower) == 3
+    # Soundness: trajectories from the interval, proposal at step 1 then the policy (which sees
+    # the state plus an error inside the noise bound), stay in every whole-period box.
+    rng = np.random.default_rng(0)
+    lo, hi = np.asarray(estimate.lower), np.asarray(estimate.upper)
+    x0 = rng.uniform(lo, hi, size=(2000, 8))
+    noise = np.asarray(shield.settings.observation_noise)
+    steps = {"k": 0}
+
+    def controller(states: np.ndarray) -> np.ndarray:
+        steps["k"] += 1
+        if steps["k"] == 1:
+            return np.broadcast_to(proposal, (states.shape[0], 4)).copy()
+        seen = states + rng.uniform(-noise, noise, size=states.shape)
+        return network_forward(policy, seen)
+
+    result = simulate(x0, controller, 3, shield.params, record=True)
+    reach_lo, reach_hi = np.asarray(decision.reach_lower), np.asarray(decision.reach_upper)
+    for k in range(1, 4):
+        states = result.states[:, k]
+        assert np.all(states >= reach_lo[k - 1] - 1e-9) and np.all(states <= reach_hi[k - 1] + 1e-9)
+
+
+def test_heading_into_the_back_wall_is_vetoed_and_the_fallback_is_safe(policy) -> None:
+    shield = Shield(_settings(), network=policy)
+    now = time.monotonic()
+    estimate = _estimate(NEAR_BACK_WALL, now)
+    full_ahead = np.array([1.0, 0.0, 0.0, 0.0])
+    decision = shield.decide(DecisionInput(estimate, _proposal(full_ahead, now), now))
+    assert decision.verdict == "veto"
+    assert decision.sent.as_tuple() != tuple(full_ahead)
+    # The veto is justified: full ahead from the interval's centre hits the back wall.
+    cage = load_cage()
+    hit = simulate(
+        np.asarray(NEAR_BACK_WALL)[None],
+        lambda s: np.tile(full_ahead, (len(s), 1)),
+        3,
+        load_vehicle(),
+        cage=cage,
+    )
+    assert hit.collided[0]
+    if decision.verified:  # the fallback that was sent keeps every sampled start off the walls
+        sent = np.asarray(decision.sent.as_tuple())
+        rng = np.random.default_rng(1)
+        x0 = rng.uniform(estimate.lower, estimate.upper, size=(500, 8))
+        safe = simulate(x0, lambda s: np.tile(sent, (len(s), 1)), 3, load_vehicle(), cage=cage)
+        assert not safe.collided.any()
+    else:
+        assert decision.sent.as_tuple() == (0.0, 0.0, 0.0, 0.0)
+        assert "no fallback verified" in decision.reason
+
+
+def test_deadline_overrun_fails_closed(policy) -> None:
+    shield = Shield(_settings(deadline_ms=1e-6), network=policy)
+    now = time.monotonic()
+    decision = shield.decide(
+        DecisionInput(_estimate(FAR, now), _proposal([0.3, 0, 0, 0], now), now)
+    )
+    assert decision.verdict == "fail_closed" and "deadline overrun" in decision.reason
+    assert decision.sent.as_tuple() == (0.0, 0.0, 0.0, 0.0)
+
+
+def test_passthrough_approves_unverified_but_still_fails_closed_on_stale_input(policy) -> None:
+    shield = Shield(_settings(), network=policy, passthrough=True)
+    now = time.monotonic()
+    fresh = shield.decide(
+        DecisionInput(_estimate(NEAR_BACK_WALL, now), _proposal([1, 0, 0, 0], now), now)
+    )
+    assert fresh.verdict == "approve" and not fresh.verified and "NOT verified" in fresh.reason
+    stale = shield.decide(DecisionInput(_estimate(FAR, now - 5), _proposal([1, 0, 0, 0], now), now))
+    assert stale.verdict == "fail_closed" and stale.sent.as_tuple() == (0.0, 0.0, 0.0, 0.0)
+
+
+def test_aged_box_contains_the_state_after_the_age(policy) -> None:
+    shield = Shield(_settings(), network=policy)
+    now = time.monotonic()
+    estimate = _estimate(FAR, now - 0.1)
+    aged = shield.aged_box(estimate, now)  # nothing sent yet: any command may be acting
+    assert aged is not None
+    lo, hi = aged
+    rng = np.random.default_rng(2)
+    x0 = rng.uniform(estimate.lower, estimate.upper, size=(1000, 8))
+    commands = rng.choice([-1.0, 1.0], size=(1000, 4))
+    after = simulate(x0, lambda s: commands, 1, shield.params).states[:, 1]
+    assert np.all(after >= lo) and np.all(after <= hi)
+    # An estimate far too old for the margins cannot be aged: None (the shield fails closed).
+    assert shield.aged_box(_estimate(FAR, now - 3.0), now) is None
+
+
+def test_held_command_network_outputs_the_command() -> None:
+    command = np.array([-0.4, 0.1, 0.03, -0.2])
+    net = held_command_network(command)
+    x = np.random.default_rng(0).normal(size=(5, 8))
+    np.testing.assert_array_equal(network_forward(net, x), np.tile(command, (5, 1)))
+
+
+def test_bad_shield_config_names_the_key(tmp_path) -> None:
+    text = (load_shield_settings.__globals__["repo_config_path"]("shield.toml")).read_text()
+    bad = tmp_path / "shield.toml"
+    bad.write_text(text.replace("horizon_steps = 10", "horizon_steps = 0"))
+    with pytest.raises(ConfigError, match="timing.horizon_steps"):
+        load_shield_settings(bad)
+    bad.write_text(
+        text.replace("command = [-0.4, 0.0, 0.034, 0.0]", "command = [-4.0, 0.0, 0.0, 0.0]")
+    )
+    with pytest.raises(ConfigError, match="out of range"):
+        load_shield_settings(bad)
