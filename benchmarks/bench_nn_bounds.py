@@ -181,6 +181,34 @@ def _problem_rows() -> list[str]:
     return rows
 
 
+def _smooth_rows() -> list[str]:
+    """tanh/sigmoid neurons: Bernstein fit vs Taylor expansion at the centre (K=2, D=2)."""
+    from shield.reach.loaders import load_network
+
+    shared = Path("/work/shared/benchmarks")
+    rows = []
+    cases = [
+        ("b1 nn_1_tanh", shared / "b1" / "nn_1_tanh"),
+        ("b1 nn_1_sigmoid", shared / "b1" / "nn_1_sigmoid"),
+    ]
+    for label, path in cases:
+        if not path.is_file():
+            continue
+        network = load_network(path)
+        for half_width in (0.05, 0.3):
+            lo, hi = _boxes(7, network.n_inputs, 20, half_width)
+            ibp_lo, ibp_hi = interval_bounds(network, lo, hi)
+            cells = []
+            for smooth in ("bernstein", "taylor"):
+                out = network_output_bounds(
+                    network, lo, hi, NetworkReachSettings(2, 2, smooth_fit=smooth)
+                )
+                cells.append(f"{np.mean((out[1] - out[0]) / (ibp_hi - ibp_lo)):.3f}")
+            rows.append(f"| {label} | {half_width} | {cells[0]} | {cells[1]} |")
+            print(rows[-1], flush=True)
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     quick = "--quick" in argv
@@ -189,6 +217,7 @@ def main(argv: list[str] | None = None) -> int:
     date = _datetime.datetime.now(_datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     actor_rows, figures = _actor_rows(quick)
     problem_rows = _problem_rows()
+    smooth_rows = _smooth_rows()
     one = figures["2x64 K=2 D=1 one"]
     one_min = figures["2x64 K=2 D=1 one min"]
     batch = figures["2x64 K=2 D=1 batch"]
@@ -253,6 +282,14 @@ def main(argv: list[str] | None = None) -> int:
         "| seed | network | half-width | D=1 vs IBP | D=1 vs polar | D=2 vs IBP | D=2 vs polar |",
         "|---|---|---|---|---|---|---|",
         *problem_rows,
+        "",
+        "## tanh/sigmoid neurons: Bernstein fit or Taylor expansion at the centre (K=2, D=2)",
+        "",
+        "Output width divided by the IBP width (mean over 20 boxes; < 1 = tighter than IBP).",
+        "",
+        "| network | half-width | Bernstein | Taylor at centre |",
+        "|---|---|---|---|",
+        *smooth_rows,
         "",
         "Notes: on small sigmoid/tanh networks with small weights, IBP is nearly exact and the"
         " Taylor-model bound is about as wide (the fit errors add to a range IBP already gets"

@@ -38,6 +38,7 @@ def main() -> int:
 
     torch.set_num_threads(1)
     from policy.actor import load_actor
+    from shield.plant.box_check import CageCollisionCheck
     from shield.plant.geometry import load_cage
     from shield.plant.params import load_vehicle
     from shield.plant.profile import load_profile
@@ -67,12 +68,31 @@ def main() -> int:
 
     profile = load_profile()
     params, cage = load_vehicle(), load_cage()
+    check = CageCollisionCheck(cage)
+    box_lo = np.array([0.3, -0.05, -0.05, -0.05, 0.0, 0.0, 0.0, 0.0])
+    box_hi = box_lo + 0.1
+    median, worst = _median_time(lambda: check.check(box_lo, box_hi), repeats=11, inner=200)
+    rows.append(
+        ("CageCollisionCheck.check, one box (4 yaw pieces)", median, worst, "per box", None)
+    )
+    many_lo, many_hi = np.tile(box_lo, (1000, 1)), np.tile(box_hi, (1000, 1))
+    median, worst = _median_time(lambda: check.check_batch(many_lo, many_hi), repeats=11, inner=5)
+    rows.append(("CageCollisionCheck.check_batch, 1000 boxes", median, worst, "per call", None))
     state0 = profile.sample(np.random.default_rng(0), 100_000)
     start = time.perf_counter()
     simulate(state0, actor.act, 10, params, cage=cage, record=False)
     rollout = (time.perf_counter() - start) / 10
     rows.append(
         ("simulate, 10^5 vehicles, one control period", rollout, rollout, "per period", None)
+    )
+    missions = profile.sample(np.random.default_rng(1), 10_000)
+    start = time.perf_counter()
+    simulate(
+        missions, actor.act, profile.max_steps, params, cage=cage, record=False, skip_finished=True
+    )
+    full = time.perf_counter() - start
+    rows.append(
+        ("simulate, 10^4 whole missions (200 steps, skip_finished)", full, full, "per call", None)
     )
 
     lines = [
@@ -82,7 +102,8 @@ def main() -> int:
         f"- machine: {platform.machine()}, {platform.processor() or 'cpu'}, "
         f"python {platform.python_version()}, numpy {np.__version__}, torch threads 1",
         "- runs: medians of 21 x 2000 (actor, one obs), 11 x 200 (batch, env), 1 x 10 periods "
-        "(simulate); the machine was shared with other engineers' work while measuring.",
+        "(simulate), 1 x (missions); the machine was shared with other engineers' work "
+        "while measuring.",
         "- command: `OPENBLAS_NUM_THREADS=1 .venv/bin/python -m benchmarks policy` "
         f"(this run: OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')})",
         f"- load average (1 min) when finished: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores",

@@ -177,7 +177,7 @@ def write_report(rows: list[Row], experiments: dict, runs: int) -> str:
         f"{platform.processor() or 'cpu'}), Python {platform.python_version()}, "
         f"numpy {np.__version__}; {runs} runs per spec (best and median wall time of "
         "`reach`, settings as `rovshield verify` uses them: Taylor order 4, Bernstein order 4, "
-        "fixed sub-steps <= 0.125 s (period / 2^k), 32 symbols per box, boxes bounded on 2^k "
+        "fixed sub-steps <= 0.125 s (period / 2^k), 64 symbols per box, boxes bounded on 2^k "
         "sub-domains). The machine was shared with seven other "
         f"engineers' work while measuring (1-min load average {os.getloadavg()[0]:.1f} at the "
         "end, on 2 cores), so wall times are "

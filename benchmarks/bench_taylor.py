@@ -99,7 +99,18 @@ def _cases():
         )
         yield ("symbolize, degree 1", n_boxes, lambda l1=layer1: symbolize(l1), inner)
         state = x[..., 3]
-        yield ("sin of one state, degree 1 -> 3", n_boxes, lambda s=state: el.sin(s), inner)
+        # a fresh model per call: the powers of a model are cached for the model's lifetime
+        yield ("sin of one state, degree 1 -> 3", n_boxes, lambda s=state: el.sin(s.copy()), inner)
+        yield (
+            "sin and cos of one state (shared powers)",
+            n_boxes,
+            lambda s=state: _sin_cos(el, s.copy()),
+            inner,
+        )
+
+
+def _sin_cos(el, state):
+    return el.sin(state), el.cos(state)
 
 
 def main() -> int:
@@ -128,6 +139,16 @@ def main() -> int:
         "  timings of 1 call (1000 boxes). The machine (2 cores) was shared with 7 other",
         "  engineers' work while measuring: read these as upper bounds for an idle machine.",
         "- command: `.venv/bin/python -m benchmarks taylor`",
+        "",
+        "Notes:",
+        "- BLAS threads matter most: with OpenBLAS's default threads on this loaded 2-core",
+        "  machine a (64 x 405) @ (405 x 165) product took 2.2-3.4 ms, with one thread 0.21 ms.",
+        "  Latency-critical processes should limit BLAS to one thread.",
+        "- 1000-box products use a coefficient-major gather (2.5-4x faster than row-major",
+        "  fancy indexing at 64,000 models); single-box products use the padded pair table.",
+        "- The one-box figures are medians under load; the minimum over 30 x 20 calls, read",
+        "  the same day, was: affine 64->64 degree 1 0.028 ms, tm_mul 1 x 1 0.065 ms, bound",
+        "  0.015 ms, compose of a quadratic 0.13 ms (np.abs of a 64 x 17 array: 0.0006 ms).",
         "",
         "| operation | boxes | median | slowest run |",
         "|---|---|---|---|",

@@ -73,10 +73,8 @@ class Publisher(Generic[T]):
 
     def has_subscribers(self) -> bool:
         """Whether some subscriber matches this key right now (zenoh matching status)."""
-        try:
-            return bool(self._publisher.matching_status)
-        except Exception:  # older/other zenoh builds: unknown means "assume yes"
-            return True
+        status = self._publisher.matching_status  # zenoh 1.10: MatchingStatus(matching=bool)
+        return bool(getattr(status, "matching", status))
 
     def put_raw(self, payload: bytes) -> None:
         """Publish bytes as they are (tests: corrupt payloads)."""

@@ -84,8 +84,9 @@ def json_schema(cls: type) -> dict[str, Any]:
     return schema
 
 
+@cache
 def json_schema_bytes(cls: type) -> bytes:
-    """json_schema(cls) serialised (what an MCAP Schema record holds)."""
+    """json_schema(cls) serialised (what an MCAP Schema record holds); cached per class."""
     import json
 
     return json.dumps(json_schema(cls), sort_keys=True).encode("utf-8")

@@ -8,10 +8,10 @@ sigma_a = process_accel_fraction * (the vehicle's max acceleration per axis).
 Measurement: z = (x, y, z, psi) = H s + n, H = [I 0], n ~ N(0, R(range, viewing angle)).
 Innovations are gated by a chi-square test (4 dof); a run of gated detections restarts the
 filter from the newest measurement (the old estimate was wrong, not the new ones).
-After a gap without measurements (the marker was lost for longer than `gap_s`) the prediction
-uses the worst case instead: acceleration std max_accel / k, so that the prior is as wide as
-the published interval was (k sigma = the bounded-acceleration widening) and a stale velocity
-cannot be "confirmed" by the first new position. After `timeout_s` the filter restarts.
+After a gap without measurements (the marker was lost for longer than `gap_s`) the prior is
+the published interval itself read as k-sigma bounds (bounded-acceleration widening), with no
+position-rate correlation, so a stale velocity cannot be "confirmed" by the first new
+position. After `timeout_s` the filter restarts from the new measurement.
 """
 
 from __future__ import annotations
@@ -77,15 +77,18 @@ class DockingKalman:
         timeout_s: float = math.inf,
         gap_s: float = math.inf,
         k: float = 3.0,
+        step_s: float = 0.1,
     ) -> None:
         """timeout_s: restart after this long without a measurement; gap_s: a longer pause
-        is a lost-marker gap (worst-case prediction); k: the interval's sigma multiplier."""
+        is a lost-marker gap (worst-case prediction); k: the interval's sigma multiplier;
+        step_s: longest prediction sub-step [s] (the frame period)."""
         from filterpy.kalman import KalmanFilter
         from scipy.stats import chi2
 
         self.settings = settings
         self.timeout_s = timeout_s
         self.gap_s = gap_s
+        self.step_s = step_s
         self._kf = KalmanFilter(dim_x=N_FILTER, dim_z=N_MEAS)
         self._kf.H = np.hstack([np.eye(N_MEAS), np.zeros((N_MEAS, N_MEAS))])
         self._accel_std = settings.process_accel_fraction * np.array(
@@ -116,6 +119,23 @@ class DockingKalman:
         self._rejections = 0
         self.snapshot = FilterSnapshot(self._kf.x.ravel().copy(), self._kf.P.copy(), stamp, 1)
 
+    def _worst_case_prior(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Prior after a lost-marker gap of dt [s]: the published box as k-sigma bounds.
+
+        Per axis, sigma_pos = sqrt((F P F')_pp) + a dt^2 / (2 k), sigma_rate =
+        sqrt((F P F')_vv) + a dt / k (capped at the speed limit), no cross-covariance: a
+        position seen after the gap says nothing certain about how the rate changed in it.
+        """
+        f = transition(dt)
+        mean = f @ self.snapshot.mean
+        carried = f @ self.snapshot.covariance @ f.T
+        accel = self._worst_accel_std  # max acceleration / k
+        limits = np.array([self.settings.max_speed_m_s] * 3 + [self.settings.max_yaw_rate_rad_s])
+        std = np.sqrt(np.maximum(np.diag(carried), 0.0))
+        std[:N_MEAS] += 0.5 * accel * dt**2
+        std[N_MEAS:] = np.minimum(std[N_MEAS:] + accel * dt, limits)
+        return mean.reshape(N_FILTER, 1), np.diag(std**2)
+
     def update(self, z: np.ndarray, sigma: np.ndarray, stamp: float) -> str | None:
         """Fuse measurement z (4,) with std sigma (4,) taken at `stamp` [s].
 
@@ -132,16 +152,21 @@ class DockingKalman:
         if dt > self.timeout_s:
             self._initialise(z, r, stamp)
             return None
-        accel_std = self._accel_std
-        if dt > self.gap_s:
-            accel_std = np.maximum(accel_std, self._worst_accel_std)
         kf = self._kf
-        kf.x = self.snapshot.mean.reshape(N_FILTER, 1).copy()
-        kf.P = self.snapshot.covariance.copy()
-        kf.F = transition(dt)
-        kf.Q = process_noise(dt, accel_std)
-        # x = F x ;  P = F P F' + Q
-        kf.predict()
+        if dt > self.gap_s:
+            kf.x, kf.P = self._worst_case_prior(dt)
+        else:
+            kf.x = self.snapshot.mean.reshape(N_FILTER, 1).copy()
+            kf.P = self.snapshot.covariance.copy()
+            # Predict in sub-steps of at most step_s (a dropped frame or two): over one long
+            # step the piecewise-constant acceleration would tie velocity to position rigidly.
+            substeps = max(1, math.ceil(dt / self.step_s - 1e-9))
+            h = dt / substeps
+            kf.F = transition(h)
+            kf.Q = process_noise(h, self._accel_std)
+            for _ in range(substeps):
+                # x = F x ;  P = F P F' + Q
+                kf.predict()
         # Yaw innovation on the circle: bring z_psi within pi of the prediction.
         z[3] = kf.x[3, 0] + wrap_angle(z[3] - kf.x[3, 0])
         innovation = z - (kf.H @ kf.x).ravel()

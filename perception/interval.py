@@ -16,6 +16,8 @@ From the filter's last posterior (mean m, covariance P at time t_u) and the quer
   v = -sin(psi) x' + cos(psi) y', w = z', r = psi'; their bounds come from interval arithmetic
   over the box of (psi, x', y'), so the body box holds the truth whenever the cage box does.
   The published mean and covariance of (u, v, w, r) are the first-order transform.
+- psi's bounds are centred on the mean and are not wrapped (they may pass +-pi); compare a
+  true yaw on the circle (Estimate.contains does).
 - Bounds are widened by ROUNDING_SLACK * (1 + |bound|) so no rounding can shrink them.
 """
 

@@ -57,6 +57,7 @@ class Perception:
             timeout_s=settings.interval.timeout_s,
             gap_s=2.5 / settings.camera.fps,
             k=bonferroni_k(settings.interval.coverage),
+            step_s=1.0 / settings.camera.fps,
         )
         self._last_stamp = -math.inf
 

@@ -281,3 +281,35 @@ def test_keys() -> None:
         keys.key("rov0", "nonsense/topic")
     with pytest.raises(keys.BadKeyError):
         keys.message_type_for_key("rov/rov0/nonsense")
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    index=st.integers(0, len(examples()) - 1),
+    position=st.floats(0, 1),
+    replacement=st.binary(min_size=0, max_size=4),
+    cut=st.booleans(),
+)
+def test_mangled_payloads_decode_or_raise_codec_error_only(
+    index: int, position: float, replacement: bytes, cut: bool
+) -> None:
+    message = examples()[index]
+    payload = encode(message)
+    at = int(position * len(payload))
+    mangled = payload[:at] if cut else payload[:at] + replacement + payload[at + 1 :]
+    try:
+        back = decode(mangled, type(message))
+    except CodecError as error:
+        assert error.reason in {
+            "corrupt",
+            "wrong_type",
+            "missing_field",
+            "unexpected_field",
+            "non_finite",
+            "bad_shape",
+            "bad_value",
+        }
+    else:
+        # Whatever survives the mangling is a fully valid message of the right type.
+        assert type(back) is type(message)
+        assert decode(encode(back), type(message)) == back

@@ -116,5 +116,7 @@ def test_policy_node_process_proposes_from_valid_estimates(tmp_path: Path) -> No
     assert codes == [0, 0]
     actor = load_actor()
     expected = [tuple(actor.act(np.array(e.mean)).tolist()) for e in sent if e.valid]
-    assert [r.message.as_tuple() for r in got] == pytest.approx(expected)
+    assert len(got) == len(expected) == 3  # one proposal per valid estimate, none otherwise
+    for received, values in zip(got, expected, strict=True):
+        assert received.message.as_tuple() == pytest.approx(values, abs=1e-12)
     assert all(r.message.source == "policy" for r in got)

@@ -28,7 +28,8 @@ def test_interval_covers_the_truth_along_docking_runs() -> None:
 
 
 def test_cli_json_reports_the_contract_fields(capsys) -> None:
-    assert main(["perception-eval", "--frames", "30", "--seed", "4", "--json"]) == 0
+    argv = ["perception-eval", "--frames", "30", "--seed", "4", "--json", "--controller", "policy"]
+    assert main(argv) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["frames"] == 30
     assert set(out) >= {"frames", "detected", "position_error_median_m", "yaw_error_median_deg"}
@@ -36,7 +37,10 @@ def test_cli_json_reports_the_contract_fields(capsys) -> None:
     assert list(out["coverage"]["per_state"]) == ["x", "y", "z", "psi", "u", "v", "w", "r"]
 
 
-@pytest.mark.parametrize("argv", [["--frames", "0"], ["--seed", "-1"], ["--cage-config", "/nope"]])
+@pytest.mark.parametrize(
+    "argv",
+    [["--frames", "0"], ["--seed", "-1"], ["--cage-config", "/nope"], ["--calibrate", "-3"]],
+)
 def test_cli_bad_input_exits_2(argv, capsys) -> None:
     assert main(["perception-eval", *argv]) == 2
     assert capsys.readouterr().err.startswith("perception-eval:")

@@ -109,7 +109,7 @@ def test_after_a_gap_the_prior_is_worst_case_and_after_the_timeout_a_restart() -
     # Reacquired after 1 s: the stale velocity must not be trusted more than the worst case.
     kf.update(np.array([-1.2, 0.0, 0.0, 0.0]), sigma, before.stamp + 1.0)
     a = SETTINGS.filter.max_accel_m_s2[0]
-    assert np.sqrt(kf.snapshot.covariance[4, 4]) > 0.5 * a * 1.0 / k
+    assert np.sqrt(kf.snapshot.covariance[4, 4]) >= a * 1.0 / k
     # After the timeout the old estimate is dropped: a fresh start with rates unknown.
     kf.update(np.array([-1.0, 0.0, 0.0, 0.0]), sigma, kf.snapshot.stamp + 2.0)
     assert kf.snapshot.updates == 1

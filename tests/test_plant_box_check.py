@@ -99,3 +99,31 @@ def test_bad_boxes_are_rejected():
     lo[0] = np.nan
     with pytest.raises(ValueError, match="non-finite"):
         box_may_collide(lo, hi, CAGE)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.tuples(
+        st.floats(-0.4, 1.1), st.floats(-0.45, 0.45), st.floats(-0.3, 0.3), st.floats(-1.6, 1.6)
+    ),
+    st.tuples(st.floats(0.0, 0.1), st.floats(0.0, 0.1), st.floats(0.0, 0.1), st.floats(0.0, 0.2)),
+    st.tuples(st.floats(0.0, 1.0), st.floats(0.0, 1.0), st.floats(0.0, 1.0), st.floats(0.0, 1.0)),
+)
+def test_a_box_around_a_state_never_contradicts_that_state(point, half, position):
+    """Any box containing a colliding state is not "safe"; one containing a free state is not
+    "unsafe" (the state sits anywhere in the box, boundaries included)."""
+    s = np.zeros(8)
+    s[:4] = point
+    frac = np.asarray(position)
+    lo = s.copy()
+    hi = s.copy()
+    lo[:4] = s[:4] - frac * np.asarray(half)
+    hi[:4] = s[:4] + (1.0 - frac) * np.asarray(half)
+    verdict = box_may_collide(lo, hi, CAGE)
+    if body_collides(s, CAGE):
+        assert verdict != "safe"
+    else:
+        assert verdict != "unsafe"
+    # a point box decides exactly, except within rounding of the contact boundary
+    point_verdict = box_may_collide(s, s, CAGE)
+    assert point_verdict in ("unsafe" if body_collides(s, CAGE) else "safe", "unknown")

@@ -36,26 +36,30 @@ def test_batched_rollouts_equal_single_vehicle_float_rollouts():
 
 def test_events_are_detected_and_vehicles_freeze():
     state0 = np.zeros((3, 8))
-    state0[:, 0] = -1.5
-    state0[1, 1] = 0.25  # offset to starboard: driving straight ahead hits the side wall
-
-    def policy(states):
-        out = _policy(states)
-        out[1] = [0.6, 0.0, -3 * states[1, 2] - 2 * states[1, 6], 0.0]  # no sway correction
-        out[2] = [1.0, 0.0, 0.0, 0.0]  # full ahead: rams the back wall or the top
-        return out
-
-    result = simulate(state0, policy, 150, PARAMS, cage=CAGE)
+    state0[0, 0] = -1.5  # docks under the PD controller
+    state0[1, [0, 4]] = (0.6, 0.8)  # inside, nose 3 cm from the back wall, moving at 0.8 m/s
+    state0[2, 0] = -30.0  # too far to arrive within 150 steps: a timeout
+    result = simulate(state0, _policy, 150, PARAMS, cage=CAGE)
     assert result.docked.tolist() == [True, False, False]
-    assert result.collided.tolist() == [False, True, True]
+    assert result.collided.tolist() == [False, True, False]
     k = result.collision_step[1]
-    assert body_collides(result.states[1, k], CAGE) or k > 0
-    # frozen after the event
-    assert np.array_equal(result.states[1, k], result.states[1, -1])
+    assert k == 1
+    assert np.array_equal(result.states[1, k], result.states[1, -1])  # frozen after the event
+    assert np.all(result.commands[1, k:] == 0.0)
     d = result.docked_step[0]
     assert is_docked(result.states[0, d], CAGE)
     assert not is_docked(result.states[0, d - 1], CAGE)
+    assert np.array_equal(result.states[0, d], result.final_states[0])
     assert np.array_equal(result.final_states, result.states[:, -1])
+    # skipping finished vehicles changes nothing for a stateless policy
+    skipping = simulate(state0, _policy, 150, PARAMS, cage=CAGE, skip_finished=True)
+    np.testing.assert_array_equal(skipping.states, result.states)
+    np.testing.assert_array_equal(skipping.commands, result.commands)
+    # vehicles are simulated independently: the batch equals one-vehicle runs
+    for i in range(3):
+        alone = simulate(state0[i : i + 1], _policy, 150, PARAMS, cage=CAGE)
+        np.testing.assert_array_equal(alone.states[0], result.states[i])
+    assert not body_collides(result.states[1, 0], CAGE)  # it starts clear of the wall
 
 
 def test_large_batch_without_recording():

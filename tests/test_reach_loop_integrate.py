@@ -23,8 +23,9 @@ RNG = np.random.default_rng(7)
 SLACK = 1e-12  # the enclosures are sound in exact arithmetic; closed forms use libm
 
 
-def compact(tm):
-    return symbolize_remainder(compact_symbols(tm, 2))
+def compact(tm, control):
+    tm, control = compact_symbols(tm, 2, control)
+    return symbolize_remainder(tm, control.n_symbols), control
 
 
 def no_control(x):

@@ -67,3 +67,33 @@ def test_symbolize_then_compact_keep_every_value(seed: int, keep: int) -> None:
             values = [evaluate(symbolized[b, i], t, e) for e in samples]
             assert np.all(np.array(values) >= lo[b, i] - 1e-12)
             assert np.all(np.array(values) <= hi[b, i] + 1e-12)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10_000))
+def test_shared_symbols_keep_one_meaning(seed: int) -> None:
+    state, rng = random_model(seed, 2, 2, 3, 4)
+    basis = state.basis
+    # a control sharing the state's 4 symbols plus 3 of its own (network symbols)
+    control = TaylorModel(
+        rng.normal(0, 1, (2, 1, basis.size)), rng.normal(0, 1, (2, 1, 7)), -0.01, 0.01, basis
+    )
+    from shield.reach import concatenate
+
+    def joint_bound(x, u):
+        # the sum of every state model with the control depends on the columns' meaning
+        return bound(concatenate([x[..., i : i + 1] + u for i in range(3)]))
+
+    before = joint_bound(state, control)
+    new_state, new_control = compact_symbols(state, 7, control)
+    after = joint_bound(new_state, new_control)
+    np.testing.assert_allclose(after[0], before[0], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(after[1], before[1], rtol=1e-12, atol=1e-12)
+    # folding never tightens the joint range
+    small_state, small_control = compact_symbols(state, 2, control)
+    lo, hi = joint_bound(small_state, small_control)
+    assert np.all(lo <= before[0] + 1e-12) and np.all(hi >= before[1] - 1e-12)
+    # new remainder symbols come after every column the control uses
+    symbolized = symbolize_remainder(new_state, new_control.n_symbols)
+    assert symbolized.n_symbols == new_control.n_symbols + 3
+    assert np.all(symbolized.symbols[..., new_state.n_symbols : new_control.n_symbols] == 0.0)

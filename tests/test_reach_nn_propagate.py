@@ -64,15 +64,18 @@ def test_bounds_contain_sampled_outputs(problem, mode: str) -> None:
 
 
 @pytest.mark.parametrize(
-    ("taylor_order", "bernstein_order", "symbolic"), [(1, 1, True), (2, 3, False), (3, 2, True)]
+    ("taylor_order", "bernstein_order", "symbolic", "smooth"),
+    [(1, 1, True, "bernstein"), (2, 3, False, "bernstein"), (3, 2, True, "taylor")],
 )
-def test_other_orders_are_sound(taylor_order: int, bernstein_order: int, symbolic: bool) -> None:
+def test_other_orders_are_sound(
+    taylor_order: int, bernstein_order: int, symbolic: bool, smooth: str
+) -> None:
     network = random_network(11, (4, 32, 32, 2), ("relu", "sigmoid", "tanh"))
     rng = np.random.default_rng(11)
     centre = rng.uniform(-1.0, 1.0, size=(2, 4))
     lo, hi = centre - 0.15, centre + 0.15
     for mode in ("optimized", "polar"):
-        settings = NetworkReachSettings(taylor_order, bernstein_order, mode, symbolic)
+        settings = NetworkReachSettings(taylor_order, bernstein_order, mode, symbolic, smooth)
         lower, upper = network_output_bounds(network, lo, hi, settings)
         for box in range(2):
             _assert_contains(

@@ -220,3 +220,21 @@ def test_numpy_operands_defer_to_taylor_models() -> None:
     np.testing.assert_allclose(evaluate(factor - x, np.zeros(2)), factor - np.array([0.5, 1.5]))
     with pytest.raises(TypeError):
         np.sin(x)
+
+
+@pytest.mark.parametrize(("deg_a", "deg_b"), [(1, 1), (2, 1), (3, 3)])
+def test_large_batches_take_the_same_products(deg_a: int, deg_b: int) -> None:
+    """Many models go through the coefficient-major product path: same numbers, still sound."""
+    rng = np.random.default_rng(deg_a * 10 + deg_b)
+    basis = MonomialBasis.get(3, 3)
+    a = random_tm(rng, basis, (700,), deg_a, 2)
+    b = random_tm(rng, basis, (700,), deg_b, 2)
+    big = tm_mul(a, b)
+    small = [tm_mul(a[i : i + 100], b[i : i + 100]) for i in range(0, 700, 100)]
+    # (the summation order may differ between the paths: equal up to rounding)
+    reference = np.concatenate([s.coeffs for s in small])
+    np.testing.assert_allclose(big.coeffs, reference, rtol=1e-13, atol=1e-14)
+    t, eps = sample_points(rng, a[None], 20)
+    xa = sample_values(rng, a[None], t, eps)
+    xb = sample_values(rng, b[None], t, eps)
+    assert_encloses(big[None], xa * xb, t, eps)

@@ -170,3 +170,28 @@ def test_recorder_settings_validation() -> None:
         recorder_settings({"recorder": {"compression": "gzip"}})
     with pytest.raises(ConfigError, match="unknown table"):
         recorder_settings({"recordr": {}})
+
+
+def test_summary_finds_gaps_restarts_and_the_cli_reports_them(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    from shield.recorder.check import summarise
+
+    key = keys.key("rov0", keys.POLICY_PROPOSAL)
+    with FlightLogWriter(tmp_path) as log:
+        recorder = Recorder(log, load_cage_walls())
+        for seq in (0, 1, 2, 5, 6, 9, 0, 1):  # lost 3-4 and 7-8, then a publisher restart
+            recorder.record(_received(key, Command.neutral(stamp=1.0, seq=seq, source="p")))
+    summary = summarise(read_flight_logs(tmp_path))[key]
+    assert summary.gaps == [(3, 4), (7, 8)] and summary.missing == 4 and summary.restarts == 1
+    assert summary.count == 8
+    done = subprocess.run(
+        [sys.executable, "-m", "shield.cli", "log-info", str(tmp_path), "--json"],
+        capture_output=True,
+        timeout=60,
+    )
+    assert done.returncode == 1  # a gap: not ok
+    report = json.loads(done.stdout)
+    assert report["ok"] is False and report["topics"][key]["gaps"] == [[3, 4], [7, 8]]
+    assert report["topics"][CAGE_TOPIC]["count"] == 1

@@ -85,12 +85,16 @@ def test_up_runs_router_and_recorder_and_the_log_has_every_channel(tmp_path: Pat
     bus = load_bus_config(bus_path)
     try:
         with open_session(bus, "shield") as shield, open_session(bus, "observer") as observer:
+            plan = [
+                (shield, keys.SHIELD_COMMAND, Command, None),
+                (shield, keys.SHIELD_DECISION, ShieldDecision, _decision),
+                (observer, keys.PERCEPTION_ESTIMATE, StateEstimate, _estimate),
+                (observer, keys.POLICY_PROPOSAL, Command, None),
+            ]
             publishers = {
-                keys.SHIELD_COMMAND: (Publisher(shield, keys.key("rov0", keys.SHIELD_COMMAND), Command), None),
-                keys.SHIELD_DECISION: (Publisher(shield, keys.key("rov0", keys.SHIELD_DECISION), ShieldDecision), _decision),
-                keys.PERCEPTION_ESTIMATE: (Publisher(observer, keys.key("rov0", keys.PERCEPTION_ESTIMATE), StateEstimate), _estimate),
-                keys.POLICY_PROPOSAL: (Publisher(observer, keys.key("rov0", keys.POLICY_PROPOSAL), Command), None),
-            }  # fmt: skip
+                topic: (Publisher(session, keys.key("rov0", topic), kind), make)
+                for session, topic, kind, make in plan
+            }
             mission = Publisher(observer, keys.key("rov0", keys.MISSION), MissionEvent)
             deadline = time.monotonic() + 15
             # The recorder's subscription is up once its own heartbeat shows in the router;

@@ -171,19 +171,27 @@ def box_collision_verdicts(
         raise ValueError("box has lo > hi in some component")
     if psi_splits < 1:
         raise ValueError(f"psi_splits must be >= 1, got {psi_splits}")
-    safe = np.ones((lo.shape[0], _walls(cage)[0].shape[0]), dtype=bool)
-    every_piece_touches = np.ones(lo.shape[0], dtype=bool)
+    B = lo.shape[0]
     edges = np.linspace(0.0, 1.0, psi_splits + 1)
-    width = hi[:, 3] - lo[:, 3]
-    for k in range(psi_splits):
-        plo = lo[:, 3] + edges[k] * width
-        phi = hi[:, 3] if k == psi_splits - 1 else lo[:, 3] + edges[k + 1] * width
-        # overlap adjacent pieces by the pad so rounding of the split points loses nothing
-        separated, touching = _psi_piece(lo, hi, plo - _TRIG_PAD, phi + _TRIG_PAD, cage)
-        safe &= separated
-        every_piece_touches &= np.any(touching, axis=-1)
+    width = (hi[:, 3] - lo[:, 3])[:, None]
+    # yaw pieces (B, P); the last ends exactly at hi; adjacent pieces share their computed
+    # split point and are widened by the pad, so their union covers [lo, hi]
+    plo = lo[:, 3, None] + edges[None, :-1] * width
+    phi = np.concatenate([plo[:, 1:], hi[:, 3, None]], axis=1)
+    # all pieces of all boxes in one batch (B * P)
+    separated, touching = _psi_piece(
+        np.repeat(lo, psi_splits, axis=0),
+        np.repeat(hi, psi_splits, axis=0),
+        plo.reshape(-1) - _TRIG_PAD,
+        phi.reshape(-1) + _TRIG_PAD,
+        cage,
+    )
+    n_walls = separated.shape[-1]
+    # safe: every wall separated in every piece; unsafe: in every piece some wall touches
+    safe = np.all(separated.reshape(B, psi_splits * n_walls), axis=-1)
+    every_piece_touches = np.all(np.any(touching.reshape(B, psi_splits, n_walls), axis=-1), axis=-1)
     verdict = np.full(lo.shape[0], UNKNOWN)
-    verdict[np.all(safe, axis=-1)] = SAFE
+    verdict[safe] = SAFE
     verdict[every_piece_touches | _all_collide(lo, hi, cage)] = UNSAFE
     return verdict
 

@@ -15,6 +15,7 @@ The sound box test for reach boxes lives in shield.plant.box_check.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -75,7 +76,9 @@ class CageGeometry:
         return (x_goal, 0.0, 0.0)
 
 
+@functools.lru_cache(maxsize=32)
 def _walls(cage: CageGeometry) -> tuple[np.ndarray, np.ndarray]:
+    """Wall centres and half extents (5, 3) each (cached per cage; do not modify them)."""
     L, W, H, t = cage.inner_length_m, cage.inner_width_m, cage.inner_height_m, cage.wall_thickness_m
     # (x_lo, x_hi, y_lo, y_hi, z_lo, z_hi) per wall, order as WALL_NAMES
     slabs = np.array(
@@ -89,7 +92,10 @@ def _walls(cage: CageGeometry) -> tuple[np.ndarray, np.ndarray]:
     )
     lo = slabs[:, 0::2]
     hi = slabs[:, 1::2]
-    return 0.5 * (lo + hi), 0.5 * (hi - lo)
+    centres, halves = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    centres.flags.writeable = False  # shared through the cache
+    halves.flags.writeable = False
+    return centres, halves
 
 
 def load_cage(

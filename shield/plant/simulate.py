@@ -104,8 +104,17 @@ def simulate(
     substeps: int = 5,
     cage: CageGeometry | None = None,
     record: bool = True,
+    skip_finished: bool = False,
 ) -> SimulationResult:
-    """Closed-loop batched rollouts from state0 (B, 8) for `steps` control periods."""
+    """Closed-loop batched rollouts from state0 (B, 8) for `steps` control periods.
+
+    policy_fn(states (B, 8)) -> commands (B, 4) is called on the whole batch every period
+    (commands for vehicles that collided or docked are ignored: they are frozen and not
+    integrated; their recorded commands are 0). With skip_finished=True it is called on the
+    vehicles still under way only, (b, 8) -> (b, 4) with b <= B: faster for long Monte Carlo
+    missions, for stateless policies (e.g. Actor.act) whose rows do not refer to a vehicle
+    index. Commands are saturated into [-1, 1]^4; non-finite ones raise ValueError.
+    """
     states = np.array(state0, dtype=float, ndmin=2)
     if states.ndim != 2 or states.shape[1] != N_STATES:
         raise ValueError(f"state0 must have shape (B, {N_STATES}), got {np.shape(state0)}")
@@ -132,32 +141,46 @@ def simulate(
     if record:
         traj[:, 0] = states
     for k in range(steps):
-        command = saturate_command(policy_fn(states))
-        if command.shape != (B, N_COMMANDS):
-            raise ValueError(f"policy_fn must return ({B}, {N_COMMANDS}), got {command.shape}")
-        active = ~(collided | docked)
-        hit_this_step = np.zeros(B, dtype=bool)
+        # only vehicles still under way are integrated (with skip_finished: shown to the policy)
+        active = np.flatnonzero(~(collided | docked))
+        if record:
+            cmds[:, k] = 0.0
+        if active.size:
+            sub = states[active]
+            if skip_finished:
+                command = saturate_command(policy_fn(sub))
+                expected = active.size
+            else:
+                command = saturate_command(policy_fn(states))
+                expected = B
+            if command.shape != (expected, N_COMMANDS):
+                raise ValueError(
+                    f"policy_fn must return ({expected}, {N_COMMANDS}), got {command.shape}"
+                )
+            if not skip_finished:
+                command = command[active]
+            hit = np.zeros(active.size, dtype=bool)
 
-        def check(components: list[np.ndarray], hit: np.ndarray = hit_this_step) -> None:
-            if cage is None:
-                return
-            # only bodies whose bounding circle reaches x >= 0 can touch a wall (walls: x >= 0)
-            near = np.flatnonzero(components[0] >= -reach_x)
-            if near.size:
-                stacked = np.stack([c[near] for c in components], axis=-1)
-                hit[near] |= body_collides(stacked, cage)
+            def check(components: list[np.ndarray], hit: np.ndarray = hit) -> None:
+                if cage is None:
+                    return
+                # only bodies whose bounding circle reaches x >= 0 can touch a wall (x >= 0)
+                near = np.flatnonzero(components[0] >= -reach_x)
+                if near.size:
+                    stacked = np.stack([c[near] for c in components], axis=-1)
+                    hit[near] |= body_collides(stacked, cage)
 
-        new = rk4_period(states.T, command.T, params, dt_control, substeps, PLANT_NUMPY_OPS, check)
-        new_states = np.stack(new, axis=-1)
-        states = np.where(active[:, None], new_states, states)
-        if cage is not None:
-            newly_collided = active & hit_this_step
-            collided |= newly_collided
-            collision_step[newly_collided] = k + 1
-            newly_docked = active & ~newly_collided & is_docked(states, cage)
-            docked |= newly_docked
-            docked_step[newly_docked] = k + 1
+            new = rk4_period(sub.T, command.T, params, dt_control, substeps, PLANT_NUMPY_OPS, check)
+            sub_new = np.stack(new, axis=-1)
+            states[active] = sub_new
+            if cage is not None:
+                collided[active[hit]] = True
+                collision_step[active[hit]] = k + 1
+                arrived = active[~hit & is_docked(sub_new, cage)]
+                docked[arrived] = True
+                docked_step[arrived] = k + 1
+            if record:
+                cmds[active, k] = command
         if record:
             traj[:, k + 1] = states
-            cmds[:, k] = command
     return SimulationResult(traj, cmds, states, collided, docked, collision_step, docked_step)

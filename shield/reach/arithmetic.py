@@ -46,7 +46,7 @@ def pad_symbols(tm: TaylorModel, n_symbols: int) -> np.ndarray:
 
 
 def _check_same_basis(a: TaylorModel, b: TaylorModel) -> None:
-    if a.basis != b.basis:
+    if a.basis is not b.basis and a.basis != b.basis:
         raise ValueError(
             f"Taylor models over different bases: (n_vars={a.basis.n_vars}, "
             f"order={a.basis.order}) vs (n_vars={b.basis.n_vars}, order={b.basis.order})"

@@ -130,13 +130,6 @@ def _powers(order: int) -> np.ndarray:
 
 
 @cache
-def _abs_bernstein_to_monomial(order: int) -> np.ndarray:
-    matrix = np.abs(_bernstein_to_monomial(order))
-    matrix.setflags(write=False)
-    return matrix
-
-
-@cache
 def _sample_tables(order: int, n_cells: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Cell centres tau (m,), Vandermonde V (order+1, m) and its derivative V' (exact)."""
     tau = -1.0 + (2.0 * np.arange(n_cells) + 1.0) / n_cells

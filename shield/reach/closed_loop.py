@@ -134,7 +134,7 @@ class ReachSettings:
     mode: Literal["optimized", "polar"] = "optimized"
     substeps: int = 4
     max_halvings: int = 5
-    max_symbols: int | None = 32
+    max_symbols: int | None = 64
     symbolic_remainder: bool = True
     search: Literal["unproven", "always", "never"] = "unproven"
     search_samples: int = 200
@@ -291,10 +291,13 @@ def reach_batch(
     batch = lo0.shape[0]
     max_symbols = max(settings.max_symbols or 2 * n, n)
 
-    def after_substep(tm: Any) -> Any:
+    def after_substep(tm: Any, control: Any) -> tuple[Any, Any]:
         if not settings.symbolic_remainder:
-            return tm
-        return symbolize_remainder(compact_symbols(tm, max(0, max_symbols - n)))
+            return tm, control
+        # the control shares the state's symbols: compact both the same way, then put the
+        # new remainder symbols after every column either of them uses
+        tm, control = compact_symbols(tm, max(0, max_symbols - n), control)
+        return symbolize_remainder(tm, control.n_symbols), control
 
     state = initial_models(lo0, hi0, settings.taylor_order)
     lowers, uppers = [lo0.copy()], [hi0.copy()]
@@ -306,7 +309,9 @@ def reach_batch(
         try:
             control = _controls(problem, state, step, settings)
             if problem.dynamics.kind == "discrete":
-                state = after_substep(discrete_step(problem.dynamics.rhs, state, control))
+                state, _ = after_substep(
+                    discrete_step(problem.dynamics.rhs, state, control), control
+                )
                 lo, hi = _box(state)
                 # a step's instants are its start and its end (no states in between)
                 pieces = ()

@@ -93,17 +93,36 @@ class _Prepared:
 # Powers h, h^2, ..., h^k of centred models, per input model (sin and cos of one angle, as the
 # plant computes them, share them). Keyed by id and checked by a weak reference; models are
 # immutable by convention, so the powers stay valid while the model lives.
-_POWER_CACHE: dict[tuple[int, ...], tuple[weakref.ref, list[TaylorModel]]] = {}
+_POWER_CACHE: dict[tuple[int, ...], tuple[weakref.ref, _Powers]] = {}
 _POWER_CACHE_SIZE = 64
 
 
-def _centred_powers(tm: TaylorModel, order: int) -> list[TaylorModel]:
-    """[h, h^2, ..., h^order] for h = tm - c (c = tm's constant term)."""
+class _Powers:
+    """h^1..h^k of one model, aligned and stacked for a fused linear combination.
+
+    data (k, *batch, width), rem_lo / rem_hi (k, *batch), magnitude (k, *batch) = sum of
+    |data| per model, and the layout (n_coeffs, degree) of the highest power.
+    """
+
+    def __init__(self, powers: list[TaylorModel]) -> None:
+        aligned = align_all(powers)
+        self.order = len(powers)
+        self.data = np.stack([m.data for m in aligned])
+        self.rem_lo = np.stack([m.rem_lo for m in aligned])
+        self.rem_hi = np.stack([m.rem_hi for m in aligned])
+        self.magnitude = np.abs(self.data).sum(axis=-1)
+        self.n_coeffs = aligned[0].n_coeffs
+        self.degree = aligned[0].degree
+        self.basis = aligned[0].basis
+
+
+def _centred_powers(tm: TaylorModel, order: int) -> _Powers:
+    """h, h^2, ..., h^order for h = tm - c (c = tm's constant term)."""
     # The key includes the identities of the arrays, so re-assigning them misses the cache.
-    key = (id(tm), id(tm.data), id(tm.rem_lo), id(tm.rem_hi))
+    key = (id(tm), id(tm.data), id(tm.rem_lo), id(tm.rem_hi), order)
     entry = _POWER_CACHE.get(key)
-    if entry is not None and entry[0]() is tm and len(entry[1]) >= order:
-        return entry[1][:order]
+    if entry is not None and entry[0]() is tm:
+        return entry[1]
     # h = x - c: the same model with the constant term removed (exact).
     data = tm.data.copy()
     data[..., 0] = 0.0
@@ -112,36 +131,32 @@ def _centred_powers(tm: TaylorModel, order: int) -> list[TaylorModel]:
     powers = [h]
     for _ in range(order - 1):
         powers.append(multiply(powers[-1], h, h_range))
+    stacked = _Powers(powers)
     if len(_POWER_CACHE) >= _POWER_CACHE_SIZE:
         _POWER_CACHE.clear()
-    _POWER_CACHE[key] = (weakref.ref(tm), powers)
-    return powers
+    _POWER_CACHE[key] = (weakref.ref(tm), stacked)
+    return stacked
 
 
-def _linear_combination(
-    constant: np.ndarray, weights: list[np.ndarray], models: list[TaylorModel]
-) -> TaylorModel:
-    """constant + sum_j weights[j] * models[j] (per-model weights), one fused, sound step."""
-    aligned = align_all(models)
-    first = aligned[0]
-    stacked = np.stack([m.data for m in aligned])  # (K, *batch, width)
-    w = np.stack(np.broadcast_arrays(*weights))  # (K, *batch)
-    # c = sum_j w_j d_j: a dot product of K terms per coefficient.
-    data = np.einsum("k...,k...w->...w", w, stacked)
+def _linear_combination(constant: np.ndarray, weights: np.ndarray, powers: _Powers) -> TaylorModel:
+    """constant + sum_j weights[j] * h^(j+1) (weights (k, *batch)), one fused, sound step."""
+    # c = sum_j w_j d_j (+ constant for c0): a dot product of k + 1 terms per coefficient.
+    data = np.einsum("k...,k...w->...w", weights, powers.data)
     data[..., 0] += constant
-    abs_w = np.abs(w)
-    magnitude = np.einsum("k...,k...->...", abs_w, np.abs(stacked).sum(axis=-1))
-    magnitude = magnitude + np.abs(constant)
-    err = rounding.accumulated_error(magnitude, len(models) + 1, stacked.shape[-1])
-    lo = -err
-    hi = err
-    for wj, m in zip(weights, aligned, strict=True):
-        r_lo, r_hi = rounding.interval_scale(wj, m.rem_lo, m.rem_hi)
-        lo = rounding.add_down(lo, r_lo)
-        hi = rounding.add_up(hi, r_hi)
-    return TaylorModel._unsafe(
-        data, first.n_coeffs, np.minimum(lo, 0.0), np.maximum(hi, 0.0), first.basis, first.degree
+    abs_w = np.abs(weights)
+    magnitude = np.einsum("k...,k...->...", abs_w, powers.magnitude) + np.abs(constant)
+    # Remainders: sum_j w_j [lo_j, hi_j].
+    p1 = weights * powers.rem_lo
+    p2 = weights * powers.rem_hi
+    r_lo = np.minimum(p1, p2).sum(axis=0)
+    r_hi = np.maximum(p1, p2).sum(axis=0)
+    rem_magnitude = np.maximum(np.abs(p1), np.abs(p2)).sum(axis=0)
+    err = rounding.accumulated_error(
+        magnitude + rem_magnitude, powers.order + 1, powers.data.shape[-1] + 1
     )
+    lo = np.minimum(rounding.add_down(r_lo, -err), 0.0)
+    hi = np.maximum(rounding.add_up(r_hi, err), 0.0)
+    return TaylorModel._unsafe(data, powers.n_coeffs, lo, hi, powers.basis, powers.degree)
 
 
 def _expand(prep: _Prepared, derivs_at_c: list[Interval], deriv_range: Interval) -> TaylorModel:
@@ -156,20 +171,17 @@ def _expand(prep: _Prepared, derivs_at_c: list[Interval], deriv_range: Interval)
     h_hi = rounding.add_up(prep.hi, -prep.c)
     h_max = np.maximum(-h_lo, h_hi)
 
-    mids = []
-    coeff_err = np.zeros(tm.shape)
-    h_pow = np.ones(tm.shape)  # upper bound of |h|^j
-    for j, (d_lo, d_hi) in enumerate(derivs_at_c):
-        # a_j = f^(j)(c) / j!
-        fact = float(factorial(j))
-        a_lo = rounding.down(d_lo / fact)
-        a_hi = rounding.up(d_hi / fact)
-        mid = 0.5 * (a_lo + a_hi)
-        rad = np.maximum(rounding.up(a_hi - mid), rounding.up(mid - a_lo))
-        mids.append(mid)
-        if j:
-            h_pow = rounding.mul_up(h_pow, h_max)
-        coeff_err = rounding.add_up(coeff_err, rounding.mul_up(rad, h_pow))
+    # a_j = f^(j)(c) / j!, enclosed; all j at once: arrays (order + 1, *batch).
+    d_lo = np.stack([np.broadcast_to(d[0], tm.shape) for d in derivs_at_c])
+    d_hi = np.stack([np.broadcast_to(d[1], tm.shape) for d in derivs_at_c])
+    facts = _factorials(order).reshape((order + 1,) + (1,) * tm.ndim)
+    a_lo = rounding.down(d_lo / facts)
+    a_hi = rounding.up(d_hi / facts)
+    mids = 0.5 * (a_lo + a_hi)
+    rads = np.maximum(rounding.up(a_hi - mids), rounding.up(mids - a_lo))
+    # Coefficient uncertainty: sum_j rad_j |h|^j, with |h|^j <= h_max^j (j roundings).
+    h_pows = np.power(h_max, np.arange(order + 1).reshape(facts.shape))
+    coeff_err = rounding.inflate_nonneg((rads * h_pows).sum(axis=0), 2 * order + 4)
     # sum_j a_j h^j with the powers of h (shared with other functions of the same model)
     result = _linear_combination(mids[0], mids[1:], _centred_powers(tm, order))
 
@@ -189,6 +201,13 @@ def _expand(prep: _Prepared, derivs_at_c: list[Interval], deriv_range: Interval)
         tm.basis,
         result.degree,
     )
+
+
+@cache
+def _factorials(order: int) -> np.ndarray:
+    out = np.array([float(factorial(j)) for j in range(order + 1)])
+    out.setflags(write=False)
+    return out
 
 
 def _finish(prep: _Prepared, result: TaylorModel, f_range: Interval) -> TaylorModel:

@@ -353,12 +353,13 @@ def integrate_period(
     u: Any,
     period: float,
     settings: IntegrationSettings,
-    after_substep: Callable[[Any], Any] | None = None,
+    after_substep: Callable[[Any, Any], tuple[Any, Any]] | None = None,
 ) -> PeriodFlow:
     """Integrate models x0 (*batch, n) over z with u (*batch, m) held for `period` seconds.
 
-    after_substep(end) -> end is applied to each sub-step's end state (e.g. symbolize and
-    compact the remainder). Raises IntegrationError if a sub-step cannot be validated.
+    after_substep(end, u) -> (end, u) is applied after each sub-step (e.g. compact the
+    symbols of both consistently and symbolize the end state's remainder). Raises
+    IntegrationError if a sub-step cannot be validated.
     """
     order = x0.basis.order
     pieces: list[SubStep] = []
@@ -382,7 +383,7 @@ def integrate_period(
             continue
         piece, state = result
         if after_substep is not None:
-            state = after_substep(state)
+            state, u = after_substep(state, u)
         pieces.append(piece)
         done += units
         if settings.adaptive:

@@ -50,14 +50,15 @@ def linear_affine(layer: Layer, models: LinearModels) -> LinearModels:
     G = np.matmul(weight, models.G)
     G[..., 0] += bias
     n_in = weight.shape[1]
-    # |W| (sum_j |g_j| + 2 rad) + |b|: the magnitude of every dot product's terms
+    # |W| (sum_j |g_j| + 2 rad) + |b|: the magnitude of every dot product's terms; the
+    # spread |W| rad is a dot product of n_in terms of that magnitude or less, so one
+    # error bound with n_in + 2 terms covers both
     magnitude = np.abs(models.G).sum(axis=-1) + 2.0 * models.rad
-    error = rounding.accumulated_error(
-        magnitude @ abs_weight.T + np.abs(bias), n_in + 2, G.shape[-1] + 2
-    )
     spread = models.rad @ abs_weight.T
-    rad = rounding.sum_up(spread, rounding.accumulated_error(spread, n_in, 1), error)
-    return LinearModels(G, rad)
+    error = rounding.accumulated_error(
+        magnitude @ abs_weight.T + np.abs(bias) + spread, n_in + 2, G.shape[-1] + 3
+    )
+    return LinearModels(G, rounding.add_up(spread, error))
 
 
 def linear_bound(models: LinearModels) -> tuple[np.ndarray, np.ndarray, bool]:
@@ -84,12 +85,23 @@ def linear_bound(models: LinearModels) -> tuple[np.ndarray, np.ndarray, bool]:
 
 
 def _order_one_fits(
-    name: str, a: np.ndarray, b: np.ndarray
+    name: str, a: np.ndarray, b: np.ndarray, straddling: bool
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(lam, mu, err_lo, err_hi) with act(y) - (lam y + mu) in [err_lo, err_hi] on [a, b]."""
+    """(lam, mu, err_lo, err_hi) with act(y) - (lam y + mu) in [err_lo, err_hi] on [a, b].
+
+    straddling: every interval has a < 0 < b (ReLU in optimized mode): a shorter formula.
+    """
     if name != "relu":
         fit = fit_unchecked(name, a, b, 1, "y")
         return fit.coeffs[:, 1], fit.coeffs[:, 0], fit.err_lo, fit.err_hi
+    if straddling:
+        # chord lam (y - a), lam = b / (b - a); relu - chord in [-(-lam a), 0]; float lam, mu
+        # are within 8 U (|a| + |b|) = 8 U (b - a) of the chord (see the module docstring)
+        span = b - a
+        lam = b / span
+        mu = -lam * a
+        slop = rounding.up(8.0 * U * span + 4.0 * ETA)
+        return lam, mu, -rounding.add_up(rounding.up(mu * (1.0 + 4.0 * U)), slop), slop
     relu_a = np.maximum(a, 0.0)
     relu_b = np.maximum(b, 0.0)
     span = b - a
@@ -157,7 +169,7 @@ def linear_activation(
     rad_flat = rad.reshape(R * N)
     if index.size:
         a, b = lo.reshape(-1)[index], hi.reshape(-1)[index]
-        lam, mu, err_lo, err_hi = _order_one_fits(name, a, b)
+        lam, mu, err_lo, err_hi = _order_one_fits(name, a, b, keep is not None)
         sub = pre.G.reshape(R * N, C)[index] * lam[:, None]
         # re-centre the fit error: e = mid + [-half, half]
         mid = 0.5 * (err_lo + err_hi)

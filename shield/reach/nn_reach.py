@@ -24,11 +24,12 @@ bound is non-finite and a caller's `is_finite` check turns the result into "unkn
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cache
 
 import numpy as np
 
 from shield.reach import nn_linear, rounding
-from shield.reach.arithmetic import add_constant, affine, relayout, scale, where
+from shield.reach.arithmetic import add_constant, affine, relayout, scale
 from shield.reach.bernstein import MAX_ORDER, bernstein_fit
 from shield.reach.bounds import bound
 from shield.reach.compose import compose_univariate
@@ -63,9 +64,10 @@ class NetworkReachSettings:
     mode: "optimized" (three-case ReLU law) or "polar" (fit every neuron).
     symbolic: carry each fitted neuron's remainder as a new symbol (POLAR-Express's
         symbolic remainder) instead of an interval, so later layers keep its sign.
-    smooth_fit: "bernstein", or "best": in optimized mode on the generic path, tanh/sigmoid
-        neurons also get the Taylor expansion at the centre (shield.reach.elementary) and
-        keep whichever model has the narrower bound (both are sound).
+    smooth_fit: "bernstein", or "taylor": in optimized mode on the generic path (order >= 2 or
+        nonlinear inputs), tanh/sigmoid neurons get the Taylor expansion at the centre
+        (shield.reach.elementary) instead of a Bernstein fit. Measured: Bernstein gives the
+        narrower output bounds (benchmarks/results/nn_bounds.md), hence the default.
     """
 
     taylor_order: int = 2
@@ -81,8 +83,8 @@ class NetworkReachSettings:
             raise ValueError(f"bernstein_order {self.bernstein_order} outside 1..{MAX_ORDER}")
         if self.mode not in MODES:
             raise ValueError(f"mode {self.mode!r} is not one of {MODES}")
-        if self.smooth_fit not in ("bernstein", "best"):
-            raise ValueError(f"smooth_fit {self.smooth_fit!r} is not 'bernstein' or 'best'")
+        if self.smooth_fit not in ("bernstein", "taylor"):
+            raise ValueError(f"smooth_fit {self.smooth_fit!r} is not 'bernstein' or 'taylor'")
 
 
 def propagate_network(
@@ -138,6 +140,13 @@ def network_output_bounds(
 CHUNK_BYTES = 2**21
 
 
+@cache
+def _identity(n: int) -> np.ndarray:
+    eye = np.eye(n)
+    eye.setflags(write=False)
+    return eye
+
+
 def _bounds_linear(
     network: Network, lo: np.ndarray, hi: np.ndarray, settings: NetworkReachSettings
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -148,13 +157,13 @@ def _bounds_linear(
     out_lo = np.empty((flat_lo.shape[0], network.n_outputs))
     out_hi = np.empty_like(out_lo)
     optimized = settings.mode == "optimized"
-    eye = np.eye(n)
+    eye = _identity(n)
     hidden = network.layers[:-1]
     # a remainder turned into a symbol helps only if two more affine maps mix it (the symbol
     # of one neuron is otherwise bounded exactly like an interval): not in the last hidden layer
     symbolic = [settings.symbolic and i < len(hidden) - 1 for i in range(len(hidden))]
     widest = max(layer.n_outputs for layer in network.layers)
-    chunk_boxes = int(np.clip(CHUNK_BYTES // (8 * widest * (n + 1 + widest // 4)), 8, 512))
+    chunk_boxes = min(max(CHUNK_BYTES // (8 * widest * (n + 1 + widest // 4)), 8), 512)
     for start in range(0, flat_lo.shape[0], chunk_boxes):
         chunk = slice(start, start + chunk_boxes)
         c_lo, c_hi = flat_lo[chunk], flat_hi[chunk]
@@ -333,6 +342,10 @@ def _fit_and_compose(
     name: str, sub: TaylorModel, lo: np.ndarray, hi: np.ndarray, settings: NetworkReachSettings
 ) -> TaylorModel:
     """p_sigma(TM) + Int(r_k) + I_sigma for the models `sub` (K,) with input bounds [lo, hi]."""
+    if name != "relu" and settings.smooth_fit == "taylor" and settings.mode == "optimized":
+        from shield.reach import elementary
+
+        return getattr(elementary, name)(sub)
     if settings.bernstein_order == 1:
         # a line: composing in powers of y needs no normalisation and truncates nothing
         fit = bernstein_fit(name, lo, hi, settings.bernstein_order, variable="y")
@@ -359,14 +372,6 @@ def _fit_and_compose(
             rem_hi = rem_hi.copy()
             rem_lo[flat] = np.minimum(rounding.down(const_lo[flat] - middle), 0.0)
             rem_hi[flat] = np.maximum(rounding.up(const_hi[flat] - middle), 0.0)
-    fitted = TaylorModel._unsafe(
+    return TaylorModel._unsafe(
         data, composed.n_coeffs, rem_lo, rem_hi, composed.basis, composed.degree
     )
-    if name != "relu" and settings.smooth_fit == "best" and settings.mode == "optimized":
-        from shield.reach import elementary
-
-        expanded = getattr(elementary, name)(sub)
-        fit_lo, fit_hi = bound(fitted)
-        exp_lo, exp_hi = bound(expanded)
-        return where((exp_hi - exp_lo) < (fit_hi - fit_lo), expanded, fitted)
-    return fitted

@@ -47,16 +47,36 @@ def _secant_enclosure(
         e_min = np.minimum(e_min, rounding.add_down(e, -err))
         e_max = np.maximum(e_max, rounding.add_up(e, err))
     out = add_constant(scale(tm, s), d)
-    out.rem_lo = rounding.add_down(out.rem_lo, e_min)
-    out.rem_hi = rounding.add_up(out.rem_hi, e_max)
+    rem_lo = rounding.add_down(out.rem_lo, e_min)
+    rem_hi = rounding.add_up(out.rem_hi, e_max)
+    out = TaylorModel._unsafe(out.data, out.n_coeffs, rem_lo, rem_hi, out.basis, out.degree)
+    # f is monotone: [f(lo), f(hi)] is its range. Where the secant model's remainder alone is
+    # wider than that, the constant interval is better (as for the elementary functions).
+    f_lo_enc = rounding.add_down(f_lo, -rounding.accumulated_error(np.abs(f_lo), n_ops_f, 1))
+    f_hi_enc = rounding.add_up(f_hi, rounding.accumulated_error(np.abs(f_hi), n_ops_f, 1))
+    use_interval = (f_hi_enc - f_lo_enc) < (rem_hi - rem_lo)
+    if use_interval.any():
+        mid = 0.5 * (f_lo_enc + f_hi_enc)
+        const = TaylorModel.constant(mid, tm.basis, tm.n_symbols)
+        const = TaylorModel._unsafe(
+            const.data,
+            const.n_coeffs,
+            np.minimum(rounding.add_down(f_lo_enc, -mid), 0.0),
+            np.maximum(rounding.add_up(f_hi_enc, -mid), 0.0),
+            tm.basis,
+            0,
+        )
+        out = where(use_interval, const, out)
     return out
 
 
 def _poison(tm: TaylorModel, bad: np.ndarray) -> TaylorModel:
-    if bad.any():
-        tm.rem_lo = np.where(bad, -np.inf, tm.rem_lo)
-        tm.rem_hi = np.where(bad, np.inf, tm.rem_hi)
-    return tm
+    """The models where ``bad`` get remainder (-inf, +inf) (their bound is unusable)."""
+    if not bad.any():
+        return tm
+    lo = np.where(bad, -np.inf, tm.rem_lo)
+    hi = np.where(bad, np.inf, tm.rem_hi)
+    return TaylorModel._unsafe(tm.data, tm.n_coeffs, lo, hi, tm.basis, tm.degree)
 
 
 def signed_square(tm: TaylorModel) -> TaylorModel:
@@ -107,7 +127,7 @@ def clip(tm: TaylorModel, lower: Any, upper: Any) -> TaylorModel:
     below = hi <= lower
     above = lo >= upper
     if inside.all():
-        return _poison(tm.copy(), bad)
+        return _poison(tm, bad)
     const_lo = TaylorModel.constant(lower, tm.basis, tm.n_symbols)
     const_hi = TaylorModel.constant(upper, tm.basis, tm.n_symbols)
     out = where(inside, tm, where(below, const_lo, const_hi))

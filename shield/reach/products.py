@@ -145,7 +145,7 @@ def multiply(
 
 
 def _symmetric_remainder(tm: TaylorModel) -> bool:
-    return bool(np.array_equal(tm.rem_lo, -tm.rem_hi))
+    return bool((tm.rem_lo == -tm.rem_hi).all())
 
 
 def _max_abs(
@@ -164,7 +164,9 @@ def _max_abs(
 
 
 # Elements of the pair-product temporary per chunk (keeps it within the CPU cache).
-_CHUNK_ELEMENTS = 1 << 16
+_CHUNK_ELEMENTS = 1 << 18
+# From this many models on, the product gathers from coefficient-major (transposed) copies.
+_TRANSPOSED_FROM_ROWS = 512
 
 
 def _poly_product(pa: np.ndarray, pb: np.ndarray, table: ProductTable, mo: int) -> np.ndarray:
@@ -172,28 +174,32 @@ def _poly_product(pa: np.ndarray, pb: np.ndarray, table: ProductTable, mo: int) 
 
     c_m = sum_k pa[left[m, k]] pb[right[m, k]] mask[m, k] (padded slots are exact zeros).
     """
-    batch = np.broadcast_shapes(pa.shape[:-1], pb.shape[:-1])
-    if pa.shape[:-1] != batch:
-        pa = np.broadcast_to(pa, batch + pa.shape[-1:])
+    batch = pa.shape[:-1]
     if pb.shape[:-1] != batch:
+        batch = np.broadcast_shapes(pa.shape[:-1], pb.shape[:-1])
+        pa = np.broadcast_to(pa, batch + pa.shape[-1:])
         pb = np.broadcast_to(pb, batch + pb.shape[-1:])
     flat_a = pa.reshape(-1, pa.shape[-1])
     flat_b = pb.reshape(-1, pb.shape[-1])
     n_rows = flat_a.shape[0]
-    chunk = max(1, _CHUNK_ELEMENTS // table.mask.size)
     if table.max_terms == 1:
         left, right = table.left[:, 0], table.right[:, 0]
         return (flat_a[:, left] * flat_b[:, right]).reshape(batch + (mo,))
-    if n_rows <= chunk:
+    if n_rows < _TRANSPOSED_FROM_ROWS:
         products = flat_a[:, table.left] * flat_b[:, table.right]
         products *= table.mask
         return products.sum(axis=-1).reshape(batch + (mo,))
+    # Many rows: gather whole contiguous rows of the transposed (coefficient-major) arrays.
+    a_t = np.ascontiguousarray(flat_a.T)
+    b_t = np.ascontiguousarray(flat_b.T)
+    mask = table.mask[..., None]
     out = np.empty((n_rows, mo))
+    chunk = max(1, _CHUNK_ELEMENTS // table.mask.size)
     for start in range(0, n_rows, chunk):
-        rows = slice(start, start + chunk)
-        products = flat_a[rows][:, table.left] * flat_b[rows][:, table.right]
-        products *= table.mask
-        out[rows] = products.sum(axis=-1)
+        cols = slice(start, start + chunk)
+        products = a_t[table.left, cols] * b_t[table.right, cols]
+        products *= mask
+        out[cols] = products.sum(axis=1).T
     return out.reshape(batch + (mo,))
 
 

@@ -48,18 +48,26 @@ def symbolize(tm: TaylorModel, compact: bool = True, min_radius: float = 1e-12) 
     new_lo = np.where(keep, lo, 0.0)
     new_hi = np.where(keep, hi, 0.0)
     if tm.ndim == 0:
-        new_block = rad.reshape(1)
-        if compact and rad == 0.0:
-            new_block = new_block[:0]
+        used = np.array([rad != 0.0 or not compact])
+        n_models = 1
     else:
         n_models = tm.shape[-1]
-        # Model i of a row gets symbol S + i: a diagonal block over the model axis.
-        new_block = rad[..., :, None] * np.eye(n_models)
-        if compact:
-            used = np.any(rad.reshape(-1, n_models) != 0.0, axis=0)
-            new_block = new_block[..., used]
-    data = np.concatenate([data, new_block], axis=-1)
-    return TaylorModel._unsafe(data, tm.n_coeffs, new_lo, new_hi, tm.basis, tm.degree)
+        used = (
+            np.any(rad.reshape(-1, n_models) != 0.0, axis=0)
+            if compact
+            else np.ones(n_models, dtype=bool)
+        )
+    # Model i of a row gets the new symbol S + (its rank among the used models): a diagonal.
+    width = data.shape[-1]
+    out = np.zeros(tm.shape + (width + int(used.sum()),))
+    out[..., :width] = data
+    models = np.flatnonzero(used)
+    if tm.ndim == 0:
+        if models.size:
+            out[width] = rad
+    else:
+        out[..., models, width + np.arange(models.size)] = rad[..., models]
+    return TaylorModel._unsafe(out, tm.n_coeffs, new_lo, new_hi, tm.basis, tm.degree)
 
 
 def absorb_symbols(tm: TaylorModel, columns: Any = None) -> TaylorModel:

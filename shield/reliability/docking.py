@@ -103,8 +103,10 @@ def _problem_parts(config_path: str) -> tuple[Any, Any, ReliabilityConfig]:
         mode=config.mode,
         substeps=config.integration_substeps,
         max_width=config.max_width_m,
-        search="unproven" if config.search_samples else "never",
-        search_samples=max(1, config.search_samples),
+        # The verifier's own counterexample search simulates corners point by point and
+        # takes minutes per box here; DockingVerifier searches with the vectorised plant
+        # simulator instead (the Monte Carlo model), which is what "violated" needs.
+        search="never",
         stop_when_unproven=True,
     )
     return problem, settings, config
@@ -118,10 +120,76 @@ class DockingVerifier:
     fingerprint: str
 
     def verify_cells(self, lo: np.ndarray, hi: np.ndarray) -> list[Any]:
+        """Verified / Unknown from reach_batch; an unknown cell becomes Violated when one
+        of `search_samples` simulated starts in it (centre, then seeded uniform draws)
+        touches the cage within the horizon."""
         from shield.reach.closed_loop import reach_batch
 
-        problem, settings, _ = _problem_parts(self.config_path)
-        return list(reach_batch(problem, lo, hi, settings).verdicts)
+        problem, settings, config = _problem_parts(self.config_path)
+        verdicts = list(reach_batch(problem, lo, hi, settings).verdicts)
+        unknown = [i for i, v in enumerate(verdicts) if type(v).__name__ == "Unknown"]
+        if unknown and config.search_samples > 0:
+            for i, example in zip(unknown, _search(lo[unknown], hi[unknown], config), strict=True):
+                if example is not None:
+                    verdicts[i] = example
+        return verdicts
+
+
+def _simulate(states: np.ndarray, config: ReliabilityConfig, record: bool) -> Any:
+    from policy.actor import load_actor
+    from shield.plant import load_cage, load_vehicle
+    from shield.plant.profile import load_profile
+    from shield.plant.simulate import simulate
+
+    episode = load_profile()
+    return simulate(
+        states,
+        load_actor().act,
+        config.steps,
+        load_vehicle(),
+        episode.control_period_s,
+        episode.substeps,
+        load_cage(),
+        record=record,
+    )
+
+
+def run_period() -> float:
+    """The control period [s] (configs/profile.toml)."""
+    from shield.plant.profile import load_profile
+
+    return load_profile().control_period_s
+
+
+def _search(lo: np.ndarray, hi: np.ndarray, config: ReliabilityConfig) -> list[Any]:
+    """Per box (B, 8): a Violated verdict with a simulated colliding trajectory, or None."""
+    from shield.reach.verdict import Counterexample, Violated
+
+    rng = np.random.default_rng(0)
+    k = config.search_samples
+    starts = lo[:, None, :] + (hi - lo)[:, None, :] * rng.uniform(size=(lo.shape[0], k, 8))
+    starts[:, 0] = 0.5 * (lo + hi)
+    flat = starts.reshape(-1, 8)
+    collided = _simulate(flat, config, record=False).collided.reshape(lo.shape[0], k)
+    out: list[Any] = []
+    for b in range(lo.shape[0]):
+        hits = np.flatnonzero(collided[b])
+        if hits.size == 0:
+            out.append(None)
+            continue
+        run = _simulate(starts[b, hits[0]][None], config, record=True)
+        step = int(run.collision_step[0])
+        states = run.states[0, : step + 1]
+        example = Counterexample(
+            starts[b, hits[0]].copy(),
+            run_period() * np.arange(states.shape[0]),
+            states,
+            "no cage contact (simulated, RK4)",
+            max(step, 1),
+            1.0,
+        )
+        out.append(Violated(example))
+    return out
 
 
 @dataclass(frozen=True)
@@ -151,28 +219,12 @@ class DockingSystem:
 
     def failure_fn(self, states: np.ndarray) -> np.ndarray:
         """(B, 8) initial states -> (B,) True where the simulated mission touches the cage."""
-        from policy.actor import load_actor
-        from shield.plant import load_cage, load_vehicle
-        from shield.plant.profile import load_profile
-        from shield.plant.simulate import simulate
-
         config = load_reliability_config(self.config_path)
-        episode = load_profile()
-        actor, params, cage = load_actor(), load_vehicle(), load_cage()
         x = np.asarray(states, dtype=np.float64)
         failed = np.zeros(x.shape[0], bool)
         for s in range(0, x.shape[0], config.mc_batch_size):
-            result = simulate(
-                x[s : s + config.mc_batch_size],
-                actor.act,
-                config.steps,
-                params,
-                episode.control_period_s,
-                episode.substeps,
-                cage,
-                record=False,
-            )
-            failed[s : s + config.mc_batch_size] = result.collided
+            chunk = x[s : s + config.mc_batch_size]
+            failed[s : s + chunk.shape[0]] = _simulate(chunk, config, record=False).collided
         return failed
 
 

@@ -42,12 +42,13 @@ class CellFunction(Protocol):
 class ExecutorSettings:
     """kind: "serial" (in this process), "local" (process pool), "ray". workers: pool size
     (None = all cores). address: Ray cluster address (None = start or reuse a local one).
-    chunk_size: cells per task. cache_dir: where finished cells are kept (None = no cache)."""
+    chunk_size: cells per task (one batched verifier call); the same whatever the executor,
+    so that the batches, and with them the results, do not depend on it. cache_dir: where finished cells are kept (None = no cache)."""
 
     kind: Literal["serial", "local", "ray"] = "local"
     workers: int | None = None
     address: str | None = None
-    chunk_size: int = 16
+    chunk_size: int = 4
     cache_dir: Path | None = None
     progress: bool = True
 

@@ -60,6 +60,7 @@ def evaluate(
         substeps=profile.substeps,
         cage=load_cage(),
         record=False,
+        skip_finished=True,
     )
     docked = int(result.docked.sum())
     collisions = int(result.collided.sum())
