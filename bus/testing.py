@@ -2,6 +2,9 @@
 
     free_tcp_port()                         a free port on 127.0.0.1 (bind port 0)
     write_bus_config(folder, port)          a copy of configs/bus.toml on that port
+    running_nodes(folder, [("router", None), ("policy", cfg)])
+                                            nodes as processes on a fresh loopback bus; waits
+                                            until each one's heartbeat is seen, stops them all
     python -m bus.testing put ...           a separate process that puts on a key as some user
 
 The `put` command is how the ACL tests get a publisher in its own process with its own
@@ -11,14 +14,18 @@ credentials: `python -m bus.testing put --user policy --topic shield/command --c
 from __future__ import annotations
 
 import argparse
+import contextlib
 import socket
 import sys
 import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from bus.config import DEFAULT_BUS_CONFIG
 
-__all__ = ["free_tcp_port", "write_bus_config"]
+__all__ = ["RunningNodes", "free_tcp_port", "running_nodes", "write_bus_config"]
 
 
 def free_tcp_port() -> int:
@@ -39,6 +46,72 @@ def write_bus_config(
     path = Path(folder) / f"bus-{port}.toml"
     path.write_text(text)
     return path
+
+
+@dataclass
+class RunningNodes:
+    """What `running_nodes` yields: the bus config (file and parsed), the supervisor."""
+
+    bus_path: Path
+    bus: Any  # bus.config.BusConfig
+    supervisor: Any  # bus.launch.Supervisor
+
+    @property
+    def env(self) -> dict[str, str]:
+        """Environment for further child processes on the same bus."""
+        import os
+
+        from bus.config import BUS_CONFIG_ENV
+
+        return dict(os.environ, **{BUS_CONFIG_ENV: str(self.bus_path)})
+
+
+@contextlib.contextmanager
+def running_nodes(
+    folder: str | Path,
+    nodes: Sequence[tuple[str, str | Path | None]],
+    *,
+    ready_timeout_s: float = 30.0,
+) -> Iterator[RunningNodes]:
+    """Run `rovshield node NAME --config CFG` processes on a new bus on a free loopback port.
+
+    nodes: (name, config path or None); include ("router", None) first. Waits until every
+    node's Health has been seen on the bus (TimeoutError naming the missing ones, after
+    stopping everything), and stops them all (SIGTERM, reverse order) on exit.
+    """
+    from bus.config import load_bus_config
+    from bus.launch import LaunchFile, NodeSpec, Supervisor
+    from bus.messages import Health
+    from bus.pubsub import Subscriber
+    from bus.session import open_session
+
+    bus_path = write_bus_config(folder, free_tcp_port())
+    bus = load_bus_config(bus_path)
+    specs = tuple(NodeSpec(name, Path(cfg) if cfg else None) for name, cfg in nodes)
+    supervisor = Supervisor(LaunchFile(nodes=specs, bus=bus_path), bus=bus_path)
+    supervisor.start()
+    try:
+        seen: set[str] = set()
+        with open_session(bus, "observer") as session:
+            sub = Subscriber(
+                session,
+                f"rov/{bus.vehicle}/health/*",
+                Health,
+                lambda r: seen.add(r.message.node),
+            )
+            deadline = time.monotonic() + ready_timeout_s
+            wanted = {name for name, _ in nodes}
+            while not wanted <= seen:
+                exited = supervisor.exited()
+                if exited or time.monotonic() > deadline:
+                    raise TimeoutError(
+                        f"nodes not up: {sorted(wanted - seen)}; exited: {exited or 'none'}"
+                    )
+                time.sleep(0.05)
+            sub.close()
+        yield RunningNodes(bus_path=bus_path, bus=bus, supervisor=supervisor)
+    finally:
+        supervisor.stop()
 
 
 def _put(args: argparse.Namespace) -> int:

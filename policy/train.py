@@ -1,12 +1,27 @@
 """Train the docking policy with TD3 (stable-baselines3) and export the actor.
 
-    rovshield train --timesteps 175000 --seed 0 --out policy/weights
+    rovshield train --timesteps 60000 --seed 0 --out policy/weights
 
 Fixed seed; torch on one thread. Initial states come from the training box
 ([training_initial_state] in configs/profile.toml), narrower than the operational profile.
 The actor is SB3's TD3 actor with net_arch [64, 64] (Linear+ReLU, Linear+ReLU, Linear+tanh)
 on the normalised docking state (policy.actor OBS_CENTRE / OBS_SCALE, folded into the first
-layer on export). Writes actor.pt, actor.onnx, training_log.csv (one row per episode) and
+layer on export).
+
+Smoothness (the shield verifies the policy over a box of states, so its command must vary
+smoothly with the state; policy/weights/TRAINING.md has the measurements):
+- control-effort terms in the reward (sim_stub.env.RewardSettings: |a|^2 and |a_k - a_{k-1}|^2);
+- observation noise: the agent sees the state plus uniform noise of the perception's order
+  (domain randomisation; the env's true state is untouched);
+- exploration noise decayed linearly from exploration_sigma to final_exploration_sigma over
+  the second part of the run;
+- L2 weight decay on the actor's optimizer only (the critics are not decayed);
+- optional spatial smoothness regularisation of the actor (CAPS, Mysore et al. 2021): after
+  each delayed actor update, one more actor step on
+      smoothness_weight * mean_batch |mu(s + delta) - mu(s)|^2,  delta ~ U(box),
+  the box being smoothness_box (raw units). Safety is not in any of these terms.
+
+Writes actor.pt, actor.onnx, training_log.csv (one row per episode) and
 training_curve.png into the output folder.
 """
 
@@ -21,25 +36,59 @@ from typing import Any
 import numpy as np
 
 from policy.actor import HIDDEN, OBS_CENTRE, OBS_SCALE, WEIGHTS_DIR, export_actor
+from sim_stub.env import RewardSettings
 
 __all__ = ["TrainSettings", "TrainResult", "train"]
 
 
 @dataclass(frozen=True)
 class TrainSettings:
-    """TD3 hyper-parameters (SB3 names) and the run's size."""
+    """TD3 hyper-parameters (SB3 names), the smoothness terms and the run's size.
 
-    timesteps: int = 175_000
+    observation_noise and smoothness_box are half-widths per state (x, y, z, psi, u, v, w, r)
+    in raw units [m, rad, m/s, rad/s]; exploration noise decays linearly from
+    exploration_sigma (until sigma_decay_start * timesteps) to final_exploration_sigma (at
+    timesteps).
+    """
+
+    timesteps: int = 60_000
     seed: int = 0
     learning_rate: float = 1e-3
     buffer_size: int = 200_000
-    learning_starts: int = 5_000
+    learning_starts: int = 2_000
     batch_size: int = 256
     gamma: float = 0.98
     tau: float = 0.005
     exploration_sigma: float = 0.2
+    final_exploration_sigma: float = 0.05
+    sigma_decay_start: float = 0.5
     critic_hidden: tuple[int, ...] = (256, 256)
+    reward: RewardSettings = RewardSettings()
+    observation_noise: tuple[float, ...] = (0.03,) * 8
+    actor_weight_decay: float = 1e-4
+    smoothness_weight: float = 0.0
+    smoothness_box: tuple[float, ...] = (0.03, 0.03, 0.02, 0.03, 0.05, 0.05, 0.03, 0.05)
     checkpoint_every: int = 0  # export the actor every N steps into out/checkpoints (0: never)
+
+    def __post_init__(self) -> None:
+        for name in ("observation_noise", "smoothness_box"):
+            values = np.asarray(getattr(self, name), dtype=float)
+            if values.shape != (8,) or not np.all(np.isfinite(values)) or np.any(values < 0):
+                raise ValueError(f"TrainSettings.{name} must be 8 finite values >= 0")
+        if not 0.0 <= self.sigma_decay_start <= 1.0:
+            raise ValueError("TrainSettings.sigma_decay_start must be in [0, 1]")
+        if self.smoothness_weight < 0 or self.actor_weight_decay < 0:
+            raise ValueError("TrainSettings smoothness_weight / actor_weight_decay must be >= 0")
+
+    def sigma_at(self, step: int) -> float:
+        """Exploration noise standard deviation at environment step `step`."""
+        start = self.sigma_decay_start * self.timesteps
+        if step <= start or self.timesteps <= start:
+            return self.exploration_sigma
+        fraction = min(1.0, (step - start) / (self.timesteps - start))
+        return self.exploration_sigma + fraction * (
+            self.final_exploration_sigma - self.exploration_sigma
+        )
 
 
 @dataclass
@@ -55,25 +104,56 @@ class TrainResult:
     model: Any = None  # the trained stable_baselines3 TD3 model
 
 
-def _make_env() -> Any:
+def _make_env(settings: TrainSettings) -> Any:
     import gymnasium as gym
 
     from shield.plant.profile import load_profile
     from sim_stub.env import BlueROVDockEnv
 
-    class NormalisedObservation(gym.ObservationWrapper):
-        """(obs - OBS_CENTRE) / OBS_SCALE: the actor's fixed input normalisation."""
+    noise_half_width = np.asarray(settings.observation_noise, dtype=float)
+
+    class NoisyNormalisedObservation(gym.ObservationWrapper):
+        """(obs + noise - OBS_CENTRE) / OBS_SCALE, noise ~ U(-h, h) per state: the actor's
+        fixed input normalisation, applied to a noisy estimate as perception would give."""
 
         def __init__(self, env: gym.Env) -> None:
             super().__init__(env)
             self.observation_space = gym.spaces.Box(-np.inf, np.inf, (8,), np.float32)
+            self._noise_rng = np.random.default_rng(settings.seed + 1)
 
         def observation(self, observation: np.ndarray) -> np.ndarray:
-            return ((observation - OBS_CENTRE) / OBS_SCALE).astype(np.float32)
+            noise = noise_half_width * self._noise_rng.uniform(-1.0, 1.0, 8)
+            return ((observation + noise - OBS_CENTRE) / OBS_SCALE).astype(np.float32)
 
-    return NormalisedObservation(
-        BlueROVDockEnv(profile=load_profile(section="training_initial_state"))
+    env = BlueROVDockEnv(
+        profile=load_profile(section="training_initial_state"), reward=settings.reward
     )
+    return NoisyNormalisedObservation(env)
+
+
+def _smooth_td3_class() -> Any:
+    """SB3's TD3 plus the optional spatial smoothness step on the actor (module docstring)."""
+    import torch
+    from stable_baselines3 import TD3
+
+    class SmoothTD3(TD3):
+        smoothness_weight: float = 0.0
+        smoothness_box: Any = None  # torch (8,) half-widths in normalised units
+
+        def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+            super().train(gradient_steps, batch_size)
+            if self.smoothness_weight <= 0.0 or self._n_updates % self.policy_delay != 0:
+                return
+            obs = self.replay_buffer.sample(batch_size).observations  # type: ignore[union-attr]
+            delta = (torch.rand_like(obs) * 2.0 - 1.0) * self.smoothness_box
+            # L_s = w * mean_batch |mu(s + delta) - mu(s)|^2
+            difference = self.actor(obs + delta) - self.actor(obs)
+            loss = self.smoothness_weight * difference.pow(2).sum(dim=1).mean()
+            self.actor.optimizer.zero_grad()
+            loss.backward()
+            self.actor.optimizer.step()
+
+    return SmoothTD3
 
 
 def train(
@@ -81,14 +161,25 @@ def train(
 ) -> TrainResult:
     """Run TD3 for settings.timesteps environment steps and export the actor to out_dir."""
     import torch
-    from stable_baselines3 import TD3
     from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.noise import NormalActionNoise
+    from stable_baselines3.common.noise import ActionNoise
 
     torch.set_num_threads(1)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    env = _make_env()
+    env = _make_env(settings)
+
+    class ScheduledNormalNoise(ActionNoise):
+        """Gaussian exploration noise whose sigma the callback sets (TrainSettings.sigma_at)."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.sigma = settings.exploration_sigma
+
+        def __call__(self) -> np.ndarray:
+            return np.random.normal(0.0, self.sigma, 4).astype(np.float32)
+
+    action_noise = ScheduledNormalNoise()
     episodes: list[tuple[int, float, str]] = []
 
     class EpisodeLog(BaseCallback):
@@ -97,6 +188,7 @@ def train(
             self._return = 0.0
 
         def _on_step(self) -> bool:
+            action_noise.sigma = settings.sigma_at(self.num_timesteps)
             self._return += float(self.locals["rewards"][0])
             if self.locals["dones"][0]:
                 info = self.locals["infos"][0]
@@ -120,7 +212,7 @@ def train(
             # step N of any longer run with the same seed.
             return self.num_timesteps < settings.timesteps
 
-    model = TD3(
+    model = _smooth_td3_class()(
         "MlpPolicy",
         env,
         learning_rate=settings.learning_rate,
@@ -131,11 +223,18 @@ def train(
         tau=settings.tau,
         train_freq=1,
         gradient_steps=1,
-        action_noise=NormalActionNoise(np.zeros(4), settings.exploration_sigma * np.ones(4)),
+        action_noise=action_noise,
         policy_kwargs={"net_arch": {"pi": list(HIDDEN), "qf": list(settings.critic_hidden)}},
         seed=settings.seed,
         device="cpu",
         verbose=0,
+    )
+    # L2 weight decay on the actor only (policy_kwargs' optimizer_kwargs would decay the critics)
+    for group in model.actor.optimizer.param_groups:
+        group["weight_decay"] = settings.actor_weight_decay
+    model.smoothness_weight = settings.smoothness_weight
+    model.smoothness_box = torch.as_tensor(
+        np.asarray(settings.smoothness_box) / OBS_SCALE, dtype=torch.float32
     )
     start = time.monotonic()
     model.learn(total_timesteps=settings.timesteps, callback=EpisodeLog())

@@ -9,9 +9,13 @@ same code the Monte Carlo simulator and the verifier use.
 
 Reward (as in the paper, safety is deliberately NOT part of it):
     r_k = progress_gain * (d_{k-1} - d_k) - time_penalty + docking_bonus * [docked]
-with d = |position - dock goal| + yaw_weight * |psi|. The episode terminates on docking
-(bonus), on collision with a wall (no bonus, no penalty), or when the vehicle strays farther
-than max_distance_m from the goal; it is truncated after max_steps.
+          - effort_penalty * |a_k|^2 - action_change_penalty * |a_k - a_{k-1}|^2
+with d = |position - dock goal| + yaw_weight * |psi|, a_k the saturated command of step k
+(a_0 = 0 after a reset). The two control-effort terms are ordinary effort shaping: they make
+the command vary smoothly with the state (a bang-bang policy cannot be verified by the shield).
+The episode terminates on docking (bonus), on collision with a wall (no bonus, no penalty),
+or when the vehicle strays farther than max_distance_m from the goal; it is truncated after
+max_steps.
 info["outcome"] is "running", "docked", "collision", "lost" or "timeout".
 """
 
@@ -36,13 +40,22 @@ __all__ = ["BlueROVDockEnv", "RewardSettings"]
 
 @dataclass(frozen=True)
 class RewardSettings:
-    """Reward shaping: progress [1/m], time penalty per step, docking bonus, yaw weight [m/rad]."""
+    """Reward shaping: progress [1/m], time penalty per step, docking bonus, yaw weight [m/rad],
+    control effort per step (on |a|^2 and on |a_k - a_{k-1}|^2, commands in [-1, 1]^4)."""
 
     progress_gain: float = 10.0
     time_penalty: float = 0.05
     docking_bonus: float = 50.0
     yaw_weight: float = 0.3
     max_distance_m: float = 6.0
+    effort_penalty: float = 0.05
+    action_change_penalty: float = 0.1
+
+    def __post_init__(self) -> None:
+        for name in ("effort_penalty", "action_change_penalty", "time_penalty"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"RewardSettings.{name} must be finite and >= 0, got {value}")
 
 
 class BlueROVDockEnv(gym.Env):
@@ -69,6 +82,7 @@ class BlueROVDockEnv(gym.Env):
         self._state: list[float] = [0.0] * N_STATES
         self._steps = 0
         self._distance = 0.0
+        self._previous_command = [0.0] * N_COMMANDS
 
     @property
     def state(self) -> np.ndarray:
@@ -96,6 +110,7 @@ class BlueROVDockEnv(gym.Env):
         self._state = [float(v) for v in initial]
         self._steps = 0
         self._distance = self._goal_distance(self._state)
+        self._previous_command = [0.0] * N_COMMANDS
         return self._observation(), {"outcome": "running"}
 
     def _observation(self) -> np.ndarray:
@@ -120,6 +135,11 @@ class BlueROVDockEnv(gym.Env):
         rs = self.reward_settings
         distance = self._goal_distance(self._state)
         reward = rs.progress_gain * (self._distance - distance) - rs.time_penalty
+        # control effort: -c_e |a_k|^2 - c_d |a_k - a_{k-1}|^2
+        effort = sum(c * c for c in command)
+        change = sum((c - b) ** 2 for c, b in zip(command, self._previous_command, strict=True))
+        reward -= rs.effort_penalty * effort + rs.action_change_penalty * change
+        self._previous_command = command
         self._distance = distance
         terminated = False
         if not all(math.isfinite(v) for v in self._state):

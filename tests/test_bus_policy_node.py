@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -12,11 +9,11 @@ import numpy as np
 import pytest
 
 from bus import keys
-from bus.config import BUS_CONFIG_ENV, ConfigError, load_bus_config
+from bus.config import ConfigError
 from bus.messages import Command, StateEstimate
 from bus.pubsub import Publisher, Received, Subscriber
 from bus.session import open_session
-from bus.testing import free_tcp_port, write_bus_config
+from bus.testing import running_nodes
 from policy.node import policy_settings, propose
 
 
@@ -79,21 +76,11 @@ def test_policy_settings_validation() -> None:
 def test_policy_node_process_proposes_from_valid_estimates(tmp_path: Path) -> None:
     from policy.actor import load_actor
 
-    bus_path = write_bus_config(tmp_path, free_tcp_port(), connect_timeout_s=5)
-    env = dict(os.environ, **{BUS_CONFIG_ENV: str(bus_path)})
     repo = Path(__file__).resolve().parent.parent
-    procs = [
-        subprocess.Popen([sys.executable, "-m", "shield.cli", "node", "router"], env=env),
-        subprocess.Popen(
-            [sys.executable, "-m", "shield.cli", "node", "policy", "--config",
-             str(repo / "configs" / "policy.toml")],
-            env=env,
-        ),
-    ]  # fmt: skip
-    bus = load_bus_config(bus_path)
+    nodes = [("router", None), ("policy", repo / "configs" / "policy.toml")]
     got: list[Received[Command]] = []
-    try:
-        with open_session(bus, "perception") as session:
+    with running_nodes(tmp_path, nodes) as running:
+        with open_session(running.bus, "perception") as session:
             Subscriber(session, keys.key("rov0", keys.POLICY_PROPOSAL), Command, got.append)
             estimates = Publisher(
                 session, keys.key("rov0", keys.PERCEPTION_ESTIMATE), StateEstimate
@@ -109,11 +96,8 @@ def test_policy_node_process_proposes_from_valid_estimates(tmp_path: Path) -> No
                 sent.append(estimate)
                 time.sleep(0.1)
             time.sleep(0.3)
-    finally:
-        for process in reversed(procs):
-            process.terminate()
-        codes = [process.wait(timeout=10) for process in procs]
-    assert codes == [0, 0]
+        codes = running.supervisor.stop()
+    assert codes == {"policy": 0, "router": 0}
     actor = load_actor()
     expected = [tuple(actor.act(np.array(e.mean)).tolist()) for e in sent if e.valid]
     assert len(got) == len(expected) == 3  # one proposal per valid estimate, none otherwise

@@ -71,3 +71,20 @@ def test_bad_spec_exits_2_naming_the_field(
     assert main(["verify", str(tmp_path / "missing.json")]) == 2
     assert "cannot read" in capsys.readouterr().err
     assert main(["verify", str(B1), "--plot-states", "x0,q", "--plot", "x.png"]) == 2
+
+
+@needs_b1
+def test_polar_mode_box_contains_simulated_states(capsys: pytest.CaptureFixture[str]) -> None:
+    import numpy as np
+
+    from shield.reach.simulate import sample_initial_states, simulate_batch
+    from shield.reach.spec import load_spec
+
+    assert main(["verify", str(B1), "--json", "--mode", "polar"]) == 0
+    final = json.loads(capsys.readouterr().out)["steps"][-1]
+    problem = load_spec(B1).to_problem()
+    starts = sample_initial_states(problem.initial_lo, problem.initial_hi, 100,
+                                   np.random.default_rng(4))  # fmt: skip
+    states = simulate_batch(problem, starts, substeps=20).states[:, -1]
+    assert np.all(states >= np.array(final["lower"]) - 1e-6)
+    assert np.all(states <= np.array(final["upper"]) + 1e-6)

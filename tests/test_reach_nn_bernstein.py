@@ -87,3 +87,26 @@ def test_invalid_arguments() -> None:
         bernstein_fit("tanh", np.array([np.nan]), np.array([1.0]), 3)
     with pytest.raises(ValueError, match="no Bernstein fit"):
         bernstein_fit("affine", np.array([0.0]), np.array([1.0]), 3)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    activation=st.sampled_from(ACTS),
+    lows=st.lists(st.floats(-50.0, 50.0), min_size=1, max_size=6),
+    widths=st.lists(st.floats(0.0, 30.0), min_size=6, max_size=6),
+)
+def test_fast_path_order_one_fits_are_sound(activation, lows, widths) -> None:
+    """The linear fast path's chords (shield.reach.nn_linear) hold on dense samples."""
+    from shield.reach.nn_linear import _order_one_fits
+
+    a = np.array(lows)
+    b = a + np.array(widths[: a.size])
+    checks = [(a, b, False)]
+    straddle = (a < 0.0) & (b > 0.0)
+    if activation == "relu" and straddle.any():
+        checks.append((a[straddle], b[straddle], True))
+    for lo, hi, straddling in checks:
+        lam, mu, err_lo, err_hi = _order_one_fits(activation, lo, hi, straddling)
+        y = lo[:, None] + (hi - lo)[:, None] * np.linspace(0.0, 1.0, 2001)[None, :]
+        error = apply_activation(activation, y) - (lam[:, None] * y + mu[:, None])
+        assert np.all(error.min(axis=1) >= err_lo) and np.all(error.max(axis=1) <= err_hi)

@@ -177,3 +177,20 @@ def test_sin_and_cos_of_one_model_share_powers_and_stay_sound() -> None:
     assert_encloses(c1, np.cos(xv), t, eps)
     assert_encloses(el.cos(y), np.cos(yv), t, eps)
     assert_encloses(el.sin(y), np.sin(yv), t, eps)
+
+
+@settings(max_examples=100, deadline=None)
+@given(lo=st.floats(-50, 50), width=st.floats(0, 8), frac=st.floats(0, 1), n=st.integers(1, 50))
+def test_interval_sin_cos_enclose_sampled_values(lo: float, width: float, frac: float, n: int):
+    from shield.reach import interval_functions as ivf
+
+    lo_a, hi_a = np.array([lo]), np.array([lo + width])
+    c = lo_a + frac * width
+    xs = np.linspace(lo, lo + width, n + 1)
+    s_c, c_c, s_r, c_r = ivf.sin_cos_enclosures(c, lo_a, hi_a)
+    assert s_c[0] <= np.sin(c) <= s_c[1] and c_c[0] <= np.cos(c) <= c_c[1]
+    assert np.all((s_r[0] <= np.sin(xs)) & (np.sin(xs) <= s_r[1]))
+    assert np.all((c_r[0] <= np.cos(xs)) & (np.cos(xs) <= c_r[1]))
+    # the same as the one-function enclosures
+    np.testing.assert_array_equal(s_r, ivf.sin_range(lo_a, hi_a))
+    np.testing.assert_array_equal(c_r, ivf.cos_range(lo_a, hi_a))

@@ -99,3 +99,29 @@ def test_indexing_stacking_concatenation() -> None:
     assert c.shape == (3, 4)
     np.testing.assert_array_equal(c[..., 2].coeffs, y[..., 0].coeffs)
     np.testing.assert_array_equal(c[..., 0].coeffs[..., :3], x[..., 0].coeffs)
+
+
+def test_views_constant_and_layout_helpers() -> None:
+    c = TaylorModel.constant(np.array([1.5, -2.0]), BASIS, n_symbols=3)
+    assert c.degree == 0 and c.n_symbols == 3 and c.shape == (2,)
+    np.testing.assert_array_equal(c.full_coeffs(), [[1.5] + [0.0] * 9, [-2.0] + [0.0] * 9])
+    np.testing.assert_array_equal(c.linear_part(), np.zeros((2, 2)))
+    x = TaylorModel.from_box(np.array([0.0, 2.0]), np.array([1.0, 4.0]), 3)
+    np.testing.assert_array_equal(x.linear_part(), [[0.5, 0.0], [0.0, 1.0]])
+    with pytest.raises(TaylorModelError, match="must be finite"):
+        TaylorModel.constant(np.array([np.inf]), BASIS)
+
+
+def test_weight_cache_only_for_read_only_weights() -> None:
+    x = TaylorModel.from_box(-np.ones(3), np.ones(3), 2)
+    x = TaylorModel(x.coeffs, None, -0.1, 0.1, x.basis)
+    W = np.array([[1.0, -2.0, 0.5]])
+    first = affine(W, x)
+    W[0, 1] = 3.0  # a writable matrix may change: never served from the cache
+    second = affine(W, x)
+    frozen = W.copy()
+    frozen.setflags(write=False)
+    third = affine(frozen, x)
+    assert second.rem_hi[0] > first.rem_hi[0]
+    np.testing.assert_array_equal(second.coeffs, third.coeffs)
+    np.testing.assert_array_equal(second.rem_hi, third.rem_hi)

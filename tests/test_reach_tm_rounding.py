@@ -11,8 +11,18 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from shield.reach import MonomialBasis, TaylorModel, affine, bound, compose_univariate, tm_mul
+from shield.reach import (
+    MonomialBasis,
+    TaylorModel,
+    affine,
+    bound,
+    compose_univariate,
+    rounding,
+    tm_mul,
+)
 from tests.test_reach_tm_strategies import exact_value
 
 T_POINTS = [(Fraction(0),), (Fraction(1),), (Fraction(-1),), (Fraction(1, 3),), (Fraction(-5, 7),)]
@@ -90,3 +100,25 @@ def test_bound_is_outward_rounded(c1: float) -> None:
     exact_hi = Fraction(1e16) + abs(Fraction(c1))
     assert Fraction(float(lo)) <= exact_lo and exact_hi <= Fraction(float(hi))
     assert float(1e16 + abs(c1)) < exact_hi or float(1e16 - abs(c1)) > exact_lo or c1 == 3.0
+
+
+finite = st.floats(-1e300, 1e300, allow_nan=False, allow_infinity=False)
+
+
+@settings(max_examples=300, deadline=None)
+@given(a=finite, b=finite)
+def test_directed_helpers_bound_the_exact_result(a: float, b: float) -> None:
+    exact_sum = Fraction(a) + Fraction(b)
+    assert Fraction(float(rounding.add_down(a, b))) <= exact_sum
+    assert exact_sum <= Fraction(float(rounding.add_up(a, b)))
+    exact_diff = Fraction(a) - Fraction(b)
+    up = float(rounding.sub_up(a, b))
+    assert exact_diff <= Fraction(up)
+    # tight: one float above the rounded difference at most, and equal when it is exact
+    assert up in (a - b, float(np.nextafter(a - b, np.inf)))
+    if Fraction(a - b) == exact_diff:
+        assert up == a - b
+    if abs(a * b) < 1e300:
+        exact_prod = Fraction(a) * Fraction(b)
+        assert Fraction(float(rounding.mul_down(a, b))) <= exact_prod
+        assert exact_prod <= Fraction(float(rounding.mul_up(a, b)))

@@ -1,5 +1,6 @@
-"""A recorder process killed with SIGKILL loses at most one flush period, and what it wrote reads
-back (mcap NonSeekingReader up to the last complete chunk; see shield.recorder.flightlog)."""
+"""A recorder process killed with SIGKILL loses at most 1 s (one flush period + slack), and
+what it wrote reads back (NonSeekingReader up to the last complete chunk; see
+shield.recorder.flightlog)."""
 
 from __future__ import annotations
 
@@ -17,8 +18,9 @@ from shield.recorder.flightlog import read_flight_log
 
 pytestmark = pytest.mark.integration
 
-FLUSH_PERIOD_S = 1.0
-# Scheduling slack on a shared 2-core machine: the flusher thread can wake late.
+# The shipped flush period (configs/recorder.toml): 0.7 s, so that with the flusher thread
+# waking up to 0.3 s late on a loaded machine a crash still loses at most 1 s.
+FLUSH_PERIOD_S = 0.7
 SLACK_S = 0.3
 
 WRITER = """
@@ -37,7 +39,7 @@ while True:
 
 
 @pytest.mark.parametrize("run_s", [2.45, 3.0])
-def test_sigkill_loses_at_most_one_flush_period(tmp_path: Path, run_s: float) -> None:
+def test_sigkill_loses_less_than_one_second(tmp_path: Path, run_s: float) -> None:
     writer = subprocess.Popen(
         [sys.executable, "-c", WRITER, str(tmp_path), str(FLUSH_PERIOD_S)],
         stdout=subprocess.PIPE,
@@ -57,6 +59,6 @@ def test_sigkill_loses_at_most_one_flush_period(tmp_path: Path, run_s: float) ->
     assert readout.truncated
     sequences = [m.sequence for m in readout.messages]
     assert sequences == list(range(len(sequences)))  # no gap up to the cut
-    assert len(sequences) > 100  # at least one full second made it to disk
+    assert len(sequences) > 100  # more than a second of messages made it to disk
     lost_s = (killed_at - readout.messages[-1].log_time_ns) / 1e9
-    assert 0 <= lost_s <= FLUSH_PERIOD_S + SLACK_S, lost_s
+    assert 0 <= lost_s <= FLUSH_PERIOD_S + SLACK_S <= 1.0, lost_s

@@ -161,7 +161,7 @@ def test_cage_walls_surround_the_inner_space() -> None:
 
 
 def test_recorder_settings_validation() -> None:
-    assert recorder_settings({}).flush_period_s == 1.0
+    assert recorder_settings({}).flush_period_s == 0.7
     with pytest.raises(ConfigError, match="live.host"):
         recorder_settings({"live": {"enabled": True, "host": "0.0.0.0"}}, "rec.toml")
     with pytest.raises(ConfigError, match=r"rec.toml: key recorder.flush_period_s"):
@@ -195,3 +195,12 @@ def test_summary_finds_gaps_restarts_and_the_cli_reports_them(tmp_path: Path) ->
     report = json.loads(done.stdout)
     assert report["ok"] is False and report["topics"][key]["gaps"] == [[3, 4], [7, 8]]
     assert report["topics"][CAGE_TOPIC]["count"] == 1
+
+
+def test_a_failed_write_is_counted_not_raised(tmp_path: Path) -> None:
+    key = keys.key("rov0", keys.POLICY_PROPOSAL)
+    log = FlightLogWriter(tmp_path)
+    recorder = Recorder(log, load_cage_walls())
+    log.close()  # writing now fails (as with a vanished disk)
+    recorder.record(_received(key, Command.neutral(stamp=1.0, seq=0, source="p")))
+    assert recorder.counts["write_error"] == 1 and "write failed" in log.last_error

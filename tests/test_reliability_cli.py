@@ -109,3 +109,46 @@ def test_no_usable_missions_exit_2(tmp_path, capsys):
     code = main(["reliability", str(tmp_path / "x.mcap"), "--system", REFERENCE, "--json"])
     captured = capsys.readouterr()
     assert code == 2 and "need at least 2" in captured.err and "not an MCAP" in captured.err
+
+
+def test_docking_system_end_to_end_on_a_short_horizon(tmp_path, capsys):
+    from shield.reliability.docking import DEFAULT_CONFIG
+
+    config = tmp_path / "reliability.toml"
+    config.write_text(DEFAULT_CONFIG.read_text().replace("steps = 200", "steps = 4"))
+    states = [
+        [-1.8, 0.0, 0.0, 0.0, 0.2, 0, 0, 0],
+        [-1.7, 0.1, 0.05, 0.05, 0.2, 0, 0, 0],
+        [0.43, 0.31, 0, 0, 0, 0, 0, 0],
+    ]  # the last one starts in the starboard wall
+    write_mission_log(
+        tmp_path / "d.mcap",
+        [MissionRecord(f"d{i}", s, "docked", i * 10**10) for i, s in enumerate(states)],
+    )
+    code = main(
+        [
+            "reliability",
+            str(tmp_path / "d.mcap"),
+            "--out",
+            str(tmp_path / "r"),
+            "--config",
+            str(config),
+            "--radius",
+            "0.005",
+            "--mc-samples",
+            "64",
+            "--executor",
+            "serial",
+            "--bootstrap",
+            "20",
+            "--no-progress",
+            "--json",
+        ]
+    )
+    assert code == 0
+    summary = json.loads(capsys.readouterr().out)
+    details = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert details["cell_status"].get("verified", 0) == 2
+    assert details["cell_status"].get("violated", 0) + details["cell_status"].get("unknown", 0) == 1
+    assert summary["pfd_upper"] >= summary["pfd"] > 0 and summary["mc_samples"] == 64
+    assert details["conservative_vs_monte_carlo"]

@@ -57,7 +57,8 @@ class IntegrationSettings:
     picard_iterations: iterations for the candidate polynomial (None: the Taylor order).
     validation_tries: remainder inflations before the sub-step is halved.
     inflation: factor applied to the estimated remainder for the first validation try.
-    refinements: extra Picard applications after validation (each tightens J).
+    refinements: extra Picard applications after validation (each tightens J), skipped when
+    the remainder is below refine_ratio of the box's total width (0: always refine).
     symbolize_substeps: turn the end-of-sub-step remainder into symbols (then compact).
     adaptive: halve the next sub-step when a flowpipe's remainder exceeds ratio_high of its
     box width, double it (up to the period) when below ratio_low.
@@ -71,6 +72,7 @@ class IntegrationSettings:
     refinements: int = 1
     symbolize_substeps: bool = True
     adaptive: bool = False
+    refine_ratio: float = 1e-4
     ratio_high: float = 3e-3
     ratio_low: float = 3e-5
 
@@ -332,7 +334,14 @@ def _substep(
     # candidate + [new]: each refinement keeps the enclosure valid and tightens it.
     j_lo, j_hi = validated[0], validated[1]
     derivative = validated[2]
-    for _ in range(settings.refinements):
+    refinements = settings.refinements
+    if refinements and settings.refine_ratio > 0.0:
+        # skip the refinement when the remainder is already negligible against the set
+        poly_lo, poly_hi = bound(candidate)
+        ratio = np.sum(j_hi - j_lo, axis=-1) / (np.sum(poly_hi - poly_lo, axis=-1) + 1e-300)
+        if np.all(ratio < settings.refine_ratio):
+            refinements = 0
+    for _ in range(refinements):
         new_lo, new_hi, new_derivative = picard(j_lo, j_hi)
         # keep the derivative computed on the enclosure that was used for it
         j_lo, j_hi, derivative = (

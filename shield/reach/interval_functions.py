@@ -45,6 +45,39 @@ def _periodic_range(
     return np.maximum(out_lo, -1.0), np.minimum(out_hi, 1.0)
 
 
+# Phases of the extremes: sin max, sin min, cos max, cos min.
+_PHASES = np.array([0.5 * np.pi, -0.5 * np.pi, 0.0, np.pi])
+
+
+def sin_cos_enclosures(
+    c: np.ndarray, lo: np.ndarray, hi: np.ndarray
+) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+    """sin(c), cos(c), sin over [lo, hi], cos over [lo, hi] (intervals), in one vectorised pass.
+
+    Same enclosures as sin_point, cos_point, sin_range and cos_range.
+    """
+    points = np.stack([c, lo, hi])
+    s_lo, s_hi = rounding.libm_enclosure(np.sin(points))
+    c_lo, c_hi = rounding.libm_enclosure(np.cos(points))
+    ndim = np.ndim(lo)
+    phases = _PHASES.reshape((4,) + (1,) * ndim)
+    slack = _PHASE_SLACK * (1.0 + np.maximum(np.abs(lo), np.abs(hi)))
+    k = np.ceil((lo - slack - phases) / _TWO_PI)
+    # k can be off by one where the reduction rounds across an integer: test k - 1 too.
+    p_hi = k * _TWO_PI + phases
+    p_lo = p_hi - _TWO_PI
+    low, high = lo - 2.0 * slack, hi + slack
+    found = ((p_hi >= low) & (p_hi <= high)) | ((p_lo >= low) & (p_lo <= high))
+    found |= (hi - lo) >= _TWO_PI
+    sin_range_hi = np.where(found[0], 1.0, np.minimum(np.maximum(s_hi[1], s_hi[2]), 1.0))
+    sin_range_lo = np.where(found[1], -1.0, np.maximum(np.minimum(s_lo[1], s_lo[2]), -1.0))
+    cos_range_hi = np.where(found[2], 1.0, np.minimum(np.maximum(c_hi[1], c_hi[2]), 1.0))
+    cos_range_lo = np.where(found[3], -1.0, np.maximum(np.minimum(c_lo[1], c_lo[2]), -1.0))
+    sin_c = (np.maximum(s_lo[0], -1.0), np.minimum(s_hi[0], 1.0))
+    cos_c = (np.maximum(c_lo[0], -1.0), np.minimum(c_hi[0], 1.0))
+    return sin_c, cos_c, (sin_range_lo, sin_range_hi), (cos_range_lo, cos_range_hi)
+
+
 def sin_range(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Range of sin over [lo, hi]."""
     return _periodic_range(lo, hi, np.sin, 0.5 * np.pi, -0.5 * np.pi)

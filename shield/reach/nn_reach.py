@@ -15,8 +15,12 @@ then the activation, vectorised over every neuron of every box:
   constant interval [act(lo), act(hi)]).
 - mode "polar": a Bernstein fit for every neuron (plain POLAR behaviour, for the comparison).
 
-The Bernstein polynomial is composed in the normalised variable t = (y - c) * s, which keeps
-its coefficients well conditioned; the normalisation is Taylor-model arithmetic (sound).
+Orders d >= 2 compose the Bernstein polynomial in the normalised variable t = (y - c) * s,
+which keeps its coefficients well conditioned (the normalisation is Taylor-model arithmetic);
+order 1 (a line) is composed in powers of y. With `symbolic` (default), each fitted neuron's
+error interval becomes a new symbol (POLAR-Express's symbolic remainder). Order 1 with
+inputs of degree <= 1 keeps every model linear and runs the fused fast path
+`shield.reach.nn_linear` (same rules, fewer numpy calls).
 Non-finite pre-activation bounds (overflow) give non-finite remainders, so that every later
 bound is non-finite and a caller's `is_finite` check turns the result into "unknown".
 """

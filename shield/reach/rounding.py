@@ -77,6 +77,17 @@ def add_down(a: np.ndarray | float, b: np.ndarray | float) -> np.ndarray:
     return np.nextafter(np.add(a, b), _NEG_INF)
 
 
+def sub_up(a: np.ndarray | float, b: np.ndarray | float) -> np.ndarray:
+    """Tight upper bound of the exact ``a - b``: fl(a - b), moved up one float only when
+    the rounding error (computed exactly by Knuth's TwoSum) is positive."""
+    s = np.subtract(a, b)
+    # TwoSum of a and -b: err = (a + (-b)) - s exactly (no overflow assumed).
+    b_virtual = s - a
+    a_virtual = s - b_virtual
+    err = (a - a_virtual) + (-b - b_virtual)
+    return np.where(err > 0.0, np.nextafter(s, _POS_INF), s)
+
+
 def mul_up(a: np.ndarray | float, b: np.ndarray | float) -> np.ndarray:
     """Upper bound of the exact ``a * b`` (also covers underflow: the next float is >= ETA)."""
     return np.nextafter(np.multiply(a, b), _POS_INF)

@@ -39,7 +39,7 @@ def symbolize(tm: TaylorModel, compact: bool = True, min_radius: float = 1e-12) 
     # c0' = c0 + mid (one rounding, error <= U |c0'| where mid != 0), then the radius covers
     # both [lo - mid, hi - mid] and that rounding error.
     data[..., 0] += mid
-    rad = np.maximum(rounding.up(hi - mid), rounding.up(mid - lo))
+    rad = np.maximum(rounding.sub_up(hi, mid), rounding.sub_up(mid, lo))
     moved = mid != 0.0
     if moved.any():
         shift_err = rounding.single_op_error(np.abs(data[..., 0]), 1)

@@ -154,7 +154,7 @@ class TaylorModel:
         basis = MonomialBasis.get(n_vars, order)
         mid = 0.5 * (lo + hi)
         # The model's range [mid - rad, mid + rad] must contain [lo, hi] despite rounding.
-        rad = np.maximum(rounding.up(hi - mid), rounding.up(mid - lo))
+        rad = np.maximum(rounding.sub_up(hi, mid), rounding.sub_up(mid, lo))
         n_coeffs = 1 + n_vars
         data = np.zeros(lo.shape + (n_coeffs,))
         data[..., 0] = mid

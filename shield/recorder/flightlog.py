@@ -2,7 +2,7 @@
 
 Writer (`FlightLogWriter`): one MCAP file at a time in `directory`, named
 `<prefix>-<UTC yyyymmddThhmmss>-<index>.mcap`; one channel per topic (registered on its first
-message, with its schema), log time = wall-clock ns. Every `flush_period_s` (1 s default) the
+message, with its schema), log time = wall-clock ns. Every `flush_period_s` (0.7 s shipped) the
 chunk in progress is closed and written out with its message index, and the file is flushed
 to the OS (`flush()`; an fsync is not done: a process crash loses nothing the OS has, a power
 cut can). A new file starts after `rotate_after_s` or `rotate_after_bytes`; the old one gets
@@ -53,7 +53,7 @@ class FlightLogWriter:
         directory: str | Path,
         *,
         prefix: str = "rovshield",
-        flush_period_s: float = 1.0,
+        flush_period_s: float = 0.7,
         rotate_after_s: float = 600.0,
         rotate_after_bytes: int = 256 * 2**20,
         compression: str = "zstd",
@@ -84,6 +84,7 @@ class FlightLogWriter:
         self._unflushed = 0
         self.files: list[Path] = []
         self.messages_written = 0
+        self.last_error = ""  # the latest write/flush failure, for the node's health
         self._stop = threading.Event()
         self._flusher = threading.Thread(target=self._flush_loop, name="mcap-flush", daemon=True)
         self._on_new_file: list[Any] = []
@@ -208,8 +209,8 @@ class FlightLogWriter:
                     with self._lock:
                         if self._writer is not None:
                             self._maybe_rotate()
-                except Exception:  # pragma: no cover - e.g. disk full; the next write reports it
-                    pass
+                except OSError as error:  # e.g. disk full: reported in the node's health
+                    self.last_error = f"flush failed: {error}"
 
     def close(self) -> None:
         """Finish the current file (summary and footer written: a complete MCAP)."""

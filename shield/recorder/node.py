@@ -58,6 +58,8 @@ def main(config: NodeConfig) -> int:
             while node.sleep(0.25):
                 node.tick()
                 node.metrics.update(recorder.metrics())
+                if flight_log.last_error:
+                    node.set_status("error", f"flight log: {flight_log.last_error}")
                 if live is not None and time.monotonic() - last_cage >= CAGE_REPEAT_S:
                     recorder.write_cage()
                     last_cage = time.monotonic()

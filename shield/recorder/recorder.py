@@ -77,7 +77,15 @@ class Recorder:
             self.live.log_scene(CAGE_TOPIC, scene, now)
 
     def record(self, received: Received[Any]) -> None:
-        """Record one received bus message (see module docstring)."""
+        """Record one received bus message (see module docstring); a failed write (disk full,
+        file closed) is counted and kept in `log.last_error`, never raised into the bus."""
+        try:
+            self._record(received)
+        except (OSError, RuntimeError) as error:
+            self.counts["write_error"] += 1
+            self.log.last_error = f"write failed: {error}"
+
+    def _record(self, received: Received[Any]) -> None:
         message = received.message
         type_name = type(message).__name__
         try:

@@ -19,7 +19,7 @@ class RecorderSettings:
 
     directory: str = "logs"
     prefix: str = "rovshield"
-    flush_period_s: float = 1.0
+    flush_period_s: float = 0.7
     rotate_after_s: float = 600.0
     rotate_after_mb: float = 256.0
     compression: str = "zstd"
@@ -70,7 +70,7 @@ def recorder_settings(
     return RecorderSettings(
         directory=rec.get("directory", "logs"),
         prefix=rec.get("prefix", "rovshield"),
-        flush_period_s=float(_number(rec, "recorder.flush_period_s", where, 0.05, 10.0, 1.0)),
+        flush_period_s=float(_number(rec, "recorder.flush_period_s", where, 0.05, 10.0, 0.7)),
         rotate_after_s=float(_number(rec, "recorder.rotate_after_s", where, 1.0, 86400.0, 600.0)),
         rotate_after_mb=float(_number(rec, "recorder.rotate_after_mb", where, 1.0, 65536.0, 256.0)),
         compression=compression,

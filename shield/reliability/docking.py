@@ -165,9 +165,14 @@ def _search(lo: np.ndarray, hi: np.ndarray, config: ReliabilityConfig) -> list[A
     """Per box (B, 8): a Violated verdict with a simulated colliding trajectory, or None."""
     from shield.reach.verdict import Counterexample, Violated
 
-    rng = np.random.default_rng(0)
     k = config.search_samples
-    starts = lo[:, None, :] + (hi - lo)[:, None, :] * rng.uniform(size=(lo.shape[0], k, 8))
+    # Draws seeded by each box's own bounds, so a box gets the same ones in any batch.
+    u = np.stack([
+        np.random.default_rng(list(np.frombuffer(np.concatenate([a, b]).tobytes(), np.uint32)))
+        .uniform(size=(k, 8))
+        for a, b in zip(lo, hi, strict=True)
+    ])  # fmt: skip
+    starts = lo[:, None, :] + (hi - lo)[:, None, :] * u
     starts[:, 0] = 0.5 * (lo + hi)
     flat = starts.reshape(-1, 8)
     collided = _simulate(flat, config, record=False).collided.reshape(lo.shape[0], k)

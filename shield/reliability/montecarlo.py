@@ -24,7 +24,7 @@ FailureFunction = Callable[[np.ndarray], np.ndarray]
 
 def clopper_pearson_upper(failures: np.ndarray | int, n: np.ndarray | int, confidence: float):
     """One-sided upper confidence bound on a binomial proportion (scalar or elementwise)."""
-    from scipy.stats import beta
+    from scipy.special import betaincinv
 
     k = np.asarray(failures, dtype=np.float64)
     m = np.asarray(n, dtype=np.float64)
@@ -33,7 +33,7 @@ def clopper_pearson_upper(failures: np.ndarray | int, n: np.ndarray | int, confi
     if not 0.0 < confidence < 1.0:
         raise ValueError(f"confidence must be in (0, 1), got {confidence}")
     # p_upper = Beta^{-1}(confidence; k + 1, n - k)
-    upper = np.where(k < m, beta.ppf(confidence, k + 1, np.maximum(m - k, 1e-300)), 1.0)
+    upper = np.where(k < m, betaincinv(k + 1, np.maximum(m - k, 1e-300), confidence), 1.0)
     return float(upper) if upper.ndim == 0 else upper
 
 

@@ -103,6 +103,15 @@ class CellResult:
         )
 
 
+def _volume_fraction(lo: np.ndarray, hi: np.ndarray, width: np.ndarray) -> float:
+    """Share of a cell of widths `width` (d,) covered by disjoint boxes lo, hi (k, d),
+    counting only the components where the cell has a width."""
+    if lo.shape[0] == 0:
+        return 0.0
+    has = width > 0
+    return float(np.sum(np.prod((hi[:, has] - lo[:, has]) / width[has], axis=1)))
+
+
 def _bisect(lo: np.ndarray, hi: np.ndarray, ref_width: np.ndarray):
     """Halve each box (m, d) along its widest component relative to ref_width (m, d)."""
     rel = np.where(ref_width > 0, (hi - lo) / np.where(ref_width > 0, ref_width, 1.0), -1.0)
@@ -183,22 +192,7 @@ class VerifyCells:
             boxes = verified[i]
             v_lo = np.array([b[0] for b in boxes]).reshape(-1, d)
             v_hi = np.array([b[1] for b in boxes]).reshape(-1, d)
-            fraction = (
-                float(
-                    np.sum(
-                        np.prod(
-                            np.where(
-                                width[i] > 0,
-                                (v_hi - v_lo) / np.where(width[i] > 0, width[i], 1.0),
-                                1.0,
-                            ),
-                            axis=1,
-                        )
-                    )
-                )
-                if boxes
-                else 0.0
-            )
+            fraction = _volume_fraction(v_lo, v_hi, width[i])
             if violated[i]:
                 status: Status = "violated"
             elif boxes and fraction >= 1.0 - 1e-12:

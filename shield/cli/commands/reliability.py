@@ -35,6 +35,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--confidence", type=float, default=0.95, help="one-sided level")
     parser.add_argument("--cache", default=None, help="cache of finished cells (OUT/cache)")
     parser.add_argument("--system", default=DEFAULT_SYSTEM, help="MODULE:FACTORY of the system")
+    parser.add_argument(
+        "--config", default=None, help="system config (default configs/reliability.toml)"
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
@@ -54,7 +57,7 @@ def _parse_radius(text: str) -> float | tuple[float, ...]:
     return values[0] if len(values) == 1 else values
 
 
-def _load_system(spec: str):
+def _load_system(spec: str, config: str | None):
     module_name, _, attr = spec.partition(":")
     if not module_name or not attr:
         raise ValueError(f"--system: expected MODULE:FACTORY, got {spec!r}")
@@ -62,7 +65,7 @@ def _load_system(spec: str):
         factory = getattr(importlib.import_module(module_name), attr)
     except (ImportError, AttributeError) as exc:
         raise ValueError(f"--system: cannot load {spec!r}: {exc}") from None
-    return factory()
+    return factory() if config is None else factory(config)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -104,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
                 progress=not args.no_progress,
             ),
         )
-        system = _load_system(args.system)
+        system = _load_system(args.system, args.config)
         assessment = assess(args.logs, system, settings)
     except ValueError as exc:
         return _fail(str(exc))
