@@ -222,15 +222,17 @@ def test_numpy_operands_defer_to_taylor_models() -> None:
         np.sin(x)
 
 
+@pytest.mark.parametrize("n_models", [150, 700])
 @pytest.mark.parametrize(("deg_a", "deg_b"), [(1, 1), (2, 1), (3, 3)])
-def test_large_batches_take_the_same_products(deg_a: int, deg_b: int) -> None:
-    """Many models go through the coefficient-major product path: same numbers, still sound."""
+def test_large_batches_take_the_same_products(n_models: int, deg_a: int, deg_b: int) -> None:
+    """Bigger batches take the other product paths (per pair slot; coefficient-major):
+    the same numbers as in small chunks (one gather), and still sound."""
     rng = np.random.default_rng(deg_a * 10 + deg_b)
     basis = MonomialBasis.get(3, 3)
-    a = random_tm(rng, basis, (700,), deg_a, 2)
-    b = random_tm(rng, basis, (700,), deg_b, 2)
+    a = random_tm(rng, basis, (n_models,), deg_a, 2)
+    b = random_tm(rng, basis, (n_models,), deg_b, 2)
     big = tm_mul(a, b)
-    small = [tm_mul(a[i : i + 100], b[i : i + 100]) for i in range(0, 700, 100)]
+    small = [tm_mul(a[i : i + 10], b[i : i + 10]) for i in range(0, n_models, 10)]
     # (the summation order may differ between the paths: equal up to rounding)
     reference = np.concatenate([s.coeffs for s in small])
     np.testing.assert_allclose(big.coeffs, reference, rtol=1e-13, atol=1e-14)

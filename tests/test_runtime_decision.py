@@ -70,16 +70,17 @@ def test_no_estimate_invalid_or_stale_fails_closed_to_neutral(policy) -> None:
         assert not decision.verified
 
 
-def test_stale_proposal_fails_closed_to_a_verified_fallback(policy) -> None:
+def test_stale_or_missing_proposal_fails_closed_to_neutral(policy) -> None:
     shield = Shield(_settings(), network=policy)
     now = time.monotonic()
-    decision = shield.decide(
-        DecisionInput(_estimate(FAR, now), _proposal([1, 0, 0, 0], now - 1), now)
-    )
-    assert decision.verdict == "fail_closed"
-    assert "proposal stale" in decision.reason
-    assert decision.verified and decision.fallback == shield.settings.fallbacks[0].name
-    assert decision.sent.as_tuple() == pytest.approx(shield.settings.fallbacks[0].command)
+    for proposal, expected in (
+        (_proposal([1, 0, 0, 0], now - 1), "proposal stale"),
+        (None, "no proposal"),
+    ):
+        decision = shield.decide(DecisionInput(_estimate(FAR, now), proposal, now))
+        assert decision.verdict == "fail_closed"
+        assert expected in decision.reason
+        assert decision.sent.as_tuple() == (0.0, 0.0, 0.0, 0.0)
 
 
 def test_far_from_the_cage_a_gentle_proposal_is_approved_and_its_boxes_are_sound(policy) -> None:

@@ -31,7 +31,8 @@ class ProductTable:
 
     Attributes:
         left, right: (size(out_degree), max_terms) int indices into the two prefixes.
-        mask: (size(out_degree), max_terms) 0/1 float.
+        mask: (size(out_degree), max_terms) 0/1 float (slot 0 is always 1).
+        partial: (max_terms,) bool, True for the slots where some mask entries are 0.
         out_degree: degree of the truncated product.
         max_terms: the largest number of pairs landing on one result coefficient.
         truncated_degrees: (da+1, db+1) 0/1 float mask of degree pairs (i, j) with
@@ -41,6 +42,7 @@ class ProductTable:
     left: np.ndarray
     right: np.ndarray
     mask: np.ndarray
+    partial: np.ndarray
     out_degree: int
     max_terms: int
     truncated_degrees: np.ndarray
@@ -164,6 +166,7 @@ class MonomialBasis:
             left=left,
             right=right,
             mask=mask,
+            partial=np.any(mask == 0.0, axis=0),
             out_degree=out_degree,
             max_terms=width,
             truncated_degrees=(da_idx + db_idx > self.order).astype(np.float64),

@@ -165,6 +165,8 @@ def _max_abs(
 
 # Elements of the pair-product temporary per chunk (keeps it within the CPU cache).
 _CHUNK_ELEMENTS = 1 << 18
+# Up to this many result coefficients in all, one gather of every pair is cheapest.
+_ONE_GATHER_ELEMENTS = 1024
 # From this many models on, the product gathers from coefficient-major (transposed) copies.
 _TRANSPOSED_FROM_ROWS = 512
 
@@ -182,13 +184,21 @@ def _poly_product(pa: np.ndarray, pb: np.ndarray, table: ProductTable, mo: int) 
     flat_a = pa.reshape(-1, pa.shape[-1])
     flat_b = pb.reshape(-1, pb.shape[-1])
     n_rows = flat_a.shape[0]
-    if table.max_terms == 1:
-        left, right = table.left[:, 0], table.right[:, 0]
-        return (flat_a[:, left] * flat_b[:, right]).reshape(batch + (mo,))
-    if n_rows < _TRANSPOSED_FROM_ROWS:
+    if n_rows * mo <= _ONE_GATHER_ELEMENTS:
+        # Few models: one gather of every pair (fewest numpy calls).
         products = flat_a[:, table.left] * flat_b[:, table.right]
         products *= table.mask
         return products.sum(axis=-1).reshape(batch + (mo,))
+    if n_rows < _TRANSPOSED_FROM_ROWS:
+        # One slot of the pair table at a time: c += a[:, left_k] * b[:, right_k] (* mask_k),
+        # whole (N, mo) arrays per step instead of a reduction over a tiny axis.
+        out = flat_a[:, table.left[:, 0]] * flat_b[:, table.right[:, 0]]
+        for k in range(1, table.max_terms):
+            term = flat_a[:, table.left[:, k]] * flat_b[:, table.right[:, k]]
+            if table.partial[k]:
+                term *= table.mask[:, k]
+            out += term
+        return out.reshape(batch + (mo,))
     # Many rows: gather whole contiguous rows of the transposed (coefficient-major) arrays.
     a_t = np.ascontiguousarray(flat_a.T)
     b_t = np.ascontiguousarray(flat_b.T)

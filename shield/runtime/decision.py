@@ -2,7 +2,8 @@
 
 Each period (DESIGN.md, issue 7):
 1. Inputs are checked: an estimate that is missing, invalid or older than the limit, or a
-   missing or stale proposal, fails closed (no verification of the proposal).
+   missing or stale proposal, fails closed to neutral thrust (nothing to verify, or no
+   controller to follow a fallback with).
 2. The estimate's interval is aged soundly to "now" (bounded velocity and acceleration),
    then the closed loop is verified over N steps: step 1 under the proposed command exactly,
    steps 2..N under the policy network itself, which sees the state plus a bounded
@@ -272,8 +273,16 @@ class Shield:
                     inp, started, "approve", "proposal verified", proposal, "", outcome
                 )
             verdict, reason = "veto", f"proposal not proven safe ({outcome.reason})"
-        else:
-            verdict, reason = "fail_closed", proposal_problem
+        else:  # no usable proposal: the policy is gone or stuck; no controller -> neutral
+            return self._finish(
+                inp,
+                started,
+                "fail_closed",
+                f"{proposal_problem}: neutral",
+                NEUTRAL,
+                "neutral_unverified",
+                _UNVERIFIED,
+            )
         for fallback in self.settings.fallbacks:
             command = np.asarray(fallback.command, dtype=float)
             outcome = self.check(lo, hi, command, held=fallback.name)
