@@ -73,15 +73,20 @@ def _machine() -> str:
 
 
 def _median_seconds(function, runs: int) -> tuple[float, float]:
-    """(median, minimum) wall time of `runs` calls (after one warm-up call if runs > 1)."""
+    """(wall-clock median, CPU-time median) of `runs` calls (after a warm-up if runs > 1).
+
+    CPU time (this process only, one thread) leaves out the time the shared machine gave to
+    other processes; wall time is what a caller waits.
+    """
     if runs > 1:
         function()  # warm caches (basis tables, fits)
-    times = []
+    wall, cpu = [], []
     for _ in range(runs):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         function()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times), min(times)
+        wall.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
+    return statistics.median(wall), statistics.median(cpu)
 
 
 def _boxes(seed: int, n_inputs: int, count: int, half_width: float):
@@ -135,20 +140,20 @@ def _actor_rows(quick: bool) -> tuple[list[str], dict[str, float]]:
             polar_ratio = float(np.mean(widths["polar"] / widths["optimized"]))
             no_wider = bool(np.all(widths["optimized"] <= widths["polar"] * (1 + 1e-9)))
             key = f"2x{width} K={taylor_order} D={bernstein_order}"
-            (one_opt, one_opt_min), (batch_opt, batch_opt_min) = times["optimized"]
-            (one_pol, one_pol_min), (batch_pol, batch_pol_min) = times["polar"]
+            (one_opt, one_opt_cpu), (batch_opt, batch_opt_cpu) = times["optimized"]
+            (one_pol, one_pol_cpu), (batch_pol, batch_pol_cpu) = times["polar"]
             figures[f"{key} one"] = one_opt
-            figures[f"{key} one min"] = one_opt_min
+            figures[f"{key} one cpu"] = one_opt_cpu
             figures[f"{key} batch"] = batch_opt
-            figures[f"{key} batch min"] = batch_opt_min
+            figures[f"{key} batch cpu"] = batch_opt_cpu
             figures[f"{key} ibp"] = ibp_ratio
             figures[f"{key} speedup one"] = one_pol / one_opt
             figures[f"{key} speedup batch"] = batch_pol / batch_opt
             rows.append(
-                f"| {key} | {one_opt * 1e3:.3f} ({one_opt_min * 1e3:.3f}) "
-                f"| {one_pol * 1e3:.3f} ({one_pol_min * 1e3:.3f}) | {one_pol / one_opt:.2f} "
-                f"| {batch_opt * 1e3:.1f} ({batch_opt_min * 1e3:.1f}) "
-                f"| {batch_pol * 1e3:.1f} ({batch_pol_min * 1e3:.1f}) "
+                f"| {key} | {one_opt * 1e3:.3f} ({one_opt_cpu * 1e3:.3f}) "
+                f"| {one_pol * 1e3:.3f} ({one_pol_cpu * 1e3:.3f}) | {one_pol / one_opt:.2f} "
+                f"| {batch_opt * 1e3:.1f} ({batch_opt_cpu * 1e3:.1f}) "
+                f"| {batch_pol * 1e3:.1f} ({batch_pol_cpu * 1e3:.1f}) "
                 f"| {batch_pol / batch_opt:.2f} "
                 f"| {ibp_ratio:.2f} | {polar_ratio:.4f} | {'yes' if no_wider else 'NO'} "
                 f"| {'yes' if sound else 'NO'} |"
@@ -219,9 +224,9 @@ def main(argv: list[str] | None = None) -> int:
     problem_rows = _problem_rows()
     smooth_rows = _smooth_rows()
     one = figures["2x64 K=2 D=1 one"]
-    one_min = figures["2x64 K=2 D=1 one min"]
+    one_cpu = figures["2x64 K=2 D=1 one cpu"]
     batch = figures["2x64 K=2 D=1 batch"]
-    batch_min = figures["2x64 K=2 D=1 batch min"]
+    batch_cpu = figures["2x64 K=2 D=1 batch cpu"]
     load = os.getloadavg()
     ibp = figures["2x64 K=2 D=1 ibp"]
     speed_one = figures["2x64 K=2 D=1 speedup one"]
@@ -246,8 +251,8 @@ def main(argv: list[str] | None = None) -> int:
         f"- Date: {date}. Runs: median of {runs}.",
         "- The machine was shared with 7 other engineers' work while measuring (load average"
         f" {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} on 2 cores at the end): absolute times are"
-        " noisy; the minima (in parentheses) show an unloaded core best; ratios within one run"
-        " are fairer.",
+        " noisy; the CPU-time medians (in parentheses) leave out time given to other"
+        " processes; ratios within one run are fairer.",
         "- Problem: random seeded actor 8 -> W relu -> W relu -> 4 tanh, input boxes of half-width"
         f" {HALF_WIDTH}, centres uniform in [-1, 1]^8; 1 box and a batch of {N_BATCH} boxes.",
         "- K = Taylor order, D = Bernstein order. D = 1 keeps every model linear (fast path"
@@ -255,10 +260,10 @@ def main(argv: list[str] | None = None) -> int:
         "",
         "## Targets (2x64 actor, default settings K=2, D=1)",
         "",
-        f"- one box < 0.3 ms: median {one * 1e3:.3f} ms (min {one_min * 1e3:.3f} ms),"
-        f" {verdict(one < TARGET_ONE_BOX_S)} by the median",
-        f"- 1,000 boxes < 0.1 s: median {batch:.4f} s (min {batch_min:.4f} s),"
-        f" {verdict(batch < TARGET_BATCH_S)} by the median",
+        f"- one box < 0.3 ms: wall median {one * 1e3:.3f} ms, {verdict(one < TARGET_ONE_BOX_S)};"
+        f" CPU-time median {one_cpu * 1e3:.3f} ms, {verdict(one_cpu < TARGET_ONE_BOX_S)}",
+        f"- 1,000 boxes < 0.1 s: wall median {batch:.4f} s, {verdict(batch < TARGET_BATCH_S)};"
+        f" CPU-time median {batch_cpu:.4f} s, {verdict(batch_cpu < TARGET_BATCH_S)}",
         f"- >= 10x tighter than IBP at half-width 0.05: {ibp:.2f}x, {verdict(ibp >= 10)}",
         f"- optimized >= 5x faster than POLAR mode, bounds no wider: {speed_one:.2f}x (one box),"
         f" {speed_batch:.2f}x (1,000 boxes) at D=1, {verdict(speed_batch >= TARGET_SPEEDUP)};"
@@ -266,7 +271,7 @@ def main(argv: list[str] | None = None) -> int:
         "",
         "## Actors: median seconds and width ratios",
         "",
-        "Times: median (minimum).",
+        "Times: wall-clock median (CPU-time median).",
         "",
         "| actor, orders | one box opt [ms] | one box polar [ms] | speed-up | 1,000 opt [ms] "
         "| 1,000 polar [ms] | speed-up | IBP width / opt | polar width / opt "

@@ -218,6 +218,8 @@ class FilterSettings:
     max_accel_m_s2: tuple[float, float, float]
     max_yaw_accel_rad_s2: float
     process_accel_fraction: float
+    model_accel_fraction: float
+    process_model: str
     max_speed_m_s: float
     max_yaw_rate_rad_s: float
     gate_probability: float
@@ -362,6 +364,10 @@ def load_perception(
             max_accel_m_s2=filt.vector("max_accel_m_s2", 3, 1e-3, 100.0),  # type: ignore[arg-type]
             max_yaw_accel_rad_s2=filt.number("max_yaw_accel_rad_s2", 0.0, 100.0, None, True),
             process_accel_fraction=filt.number("process_accel_fraction", 0.0, 10.0, None, True),
+            model_accel_fraction=filt.number("model_accel_fraction", 0.0, 10.0, 0.1, True),
+            process_model=filt.choice(
+                "process_model", ("constant_velocity", "vehicle_model"), "constant_velocity"
+            ),
             max_speed_m_s=filt.number("max_speed_m_s", 0.0, 20.0, None, True),
             max_yaw_rate_rad_s=filt.number("max_yaw_rate_rad_s", 0.0, 20.0, None, True),
             gate_probability=filt.number("gate_probability", 0.5, 1.0 - 1e-12),

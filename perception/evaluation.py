@@ -9,6 +9,7 @@ the truth: position / yaw errors and the empirical coverage of the observation i
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -35,14 +36,39 @@ def random_start_states(n: int, rng: np.random.Generator) -> np.ndarray:
     return states
 
 
+def perturbed_vehicle(params, mismatch: float):
+    """The plant's VehicleParams with every effect moved against the filter's nominal model:
+    thrust (axis_max) x (1 - mismatch), damping x (1 + mismatch), mass and inertia
+    x (1 + mismatch / 2), net buoyancy + 20 * mismatch N. The truth of a model-mismatch run."""
+    if mismatch == 0.0:
+        return params
+    scale = 1.0 + mismatch
+    return dataclasses.replace(
+        params,
+        mass_kg=params.mass_kg * (1.0 + 0.5 * mismatch),
+        inertia_zz=params.inertia_zz * (1.0 + 0.5 * mismatch),
+        linear_damping=tuple(v * scale for v in params.linear_damping),
+        quadratic_damping=tuple(v * scale for v in params.quadratic_damping),
+        axis_max=tuple(v * (1.0 - mismatch) for v in params.axis_max),
+        net_buoyancy_n=params.net_buoyancy_n + 20.0 * mismatch,
+    )
+
+
 def docking_trajectories(
-    n_runs: int, steps: int, rng: np.random.Generator, dt: float, controller: str = "approach"
-) -> np.ndarray:
-    """States (n_runs, steps + 1, 8) at the control instants of docking runs.
+    n_runs: int,
+    steps: int,
+    rng: np.random.Generator,
+    dt: float,
+    controller: str = "approach",
+    mismatch: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """States (n_runs, steps + 1, 8) at the control instants of docking runs, and the
+    commands (n_runs, steps, 4) held over each period.
 
     controller "approach": a noisy proportional approach (random gains and a slow command
     wobble, so the runs accelerate in every axis); "policy": the shipped TD3 actor
-    (policy.actor.load_actor), acting on the true state.
+    (policy.actor.load_actor), acting on the true state. mismatch > 0 simulates the truth
+    with `perturbed_vehicle` (the filter keeps the nominal model).
     """
     from shield.plant import load_vehicle
 
@@ -80,8 +106,9 @@ def docking_trajectories(
         policy_fn = load_actor().act
     elif controller != "approach":
         raise ValueError(f"controller {controller!r}: expected 'approach' or 'policy'")
-    result = simulate(random_start_states(n_runs, rng), policy_fn, steps, load_vehicle(), dt)
-    return result.states
+    truth_vehicle = perturbed_vehicle(load_vehicle(), mismatch)
+    result = simulate(random_start_states(n_runs, rng), policy_fn, steps, truth_vehicle, dt)
+    return result.states, result.commands
 
 
 def _plant_simulate():
@@ -159,6 +186,7 @@ def evaluate(
     seed: int,
     steps_per_run: int = 100,
     controller: str = "approach",
+    mismatch: float = 0.0,
 ) -> EvaluationReport:
     """Render `frames` frames along docking runs and score the pipeline against the truth."""
     from perception.pipeline import Perception
@@ -167,7 +195,9 @@ def evaluate(
     rng = np.random.default_rng(seed)
     dt = 1.0 / settings.camera.fps
     n_runs = max(1, math.ceil(frames / steps_per_run))
-    trajectories = docking_trajectories(n_runs, steps_per_run - 1, rng, dt, controller)
+    trajectories, commands = docking_trajectories(
+        n_runs, steps_per_run - 1, rng, dt, controller, mismatch
+    )
     report = EvaluationReport(target=settings.interval.coverage)
     for run in range(n_runs):
         perception = Perception(settings)
@@ -176,7 +206,9 @@ def evaluate(
                 return report
             truth_state = trajectories[run, k]
             image, _ = render(truth_state, settings.camera, settings.marker, rng, effects)
-            result = perception.process(image, k * dt)
+            # The command held over the period that ended at this frame.
+            command = commands[run, k - 1] if k > 0 else None
+            result = perception.process(image, k * dt, command)
             report.frames += 1
             if result.measurement is not None:
                 report.detected += 1

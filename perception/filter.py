@@ -78,10 +78,12 @@ class DockingKalman:
         gap_s: float = math.inf,
         k: float = 3.0,
         step_s: float = 0.1,
+        vehicle=None,
     ) -> None:
         """timeout_s: restart after this long without a measurement; gap_s: a longer pause
         is a lost-marker gap (worst-case prediction); k: the interval's sigma multiplier;
-        step_s: longest prediction sub-step [s] (the frame period)."""
+        step_s: longest prediction sub-step [s] (the frame period); vehicle: the plant's
+        VehicleParams, for the vehicle-model prediction when the command is known."""
         from filterpy.kalman import KalmanFilter
         from scipy.stats import chi2
 
@@ -89,6 +91,10 @@ class DockingKalman:
         self.timeout_s = timeout_s
         self.gap_s = gap_s
         self.step_s = step_s
+        self.vehicle = vehicle
+        self._model_accel_std = settings.model_accel_fraction * np.array(
+            [*settings.max_accel_m_s2, settings.max_yaw_accel_rad_s2]
+        )
         self._kf = KalmanFilter(dim_x=N_FILTER, dim_z=N_MEAS)
         self._kf.H = np.hstack([np.eye(N_MEAS), np.zeros((N_MEAS, N_MEAS))])
         self._accel_std = settings.process_accel_fraction * np.array(
@@ -119,6 +125,19 @@ class DockingKalman:
         self._rejections = 0
         self.snapshot = FilterSnapshot(self._kf.x.ravel().copy(), self._kf.P.copy(), stamp, 1)
 
+    def _predict_model(self, command: np.ndarray, h: float, substeps: int) -> None:
+        """Extended-Kalman prediction through the vehicle model, `substeps` steps of h [s]."""
+        from perception.process_model import model_jacobian, model_step
+
+        kf = self._kf
+        q = process_noise(h, self._model_accel_std)
+        for _ in range(substeps):
+            mean = kf.x.ravel()
+            g = model_jacobian(mean, command, h, self.vehicle)
+            # x = g(x, command) ;  P = G P G' + Q
+            kf.x = model_step(mean, command, h, self.vehicle).reshape(N_FILTER, 1)
+            kf.P = g @ kf.P @ g.T + q
+
     def _worst_case_prior(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """Prior after a lost-marker gap of dt [s]: the published box as k-sigma bounds.
 
@@ -136,9 +155,15 @@ class DockingKalman:
         std[N_MEAS:] = np.minimum(std[N_MEAS:] + accel * dt, limits)
         return mean.reshape(N_FILTER, 1), np.diag(std**2)
 
-    def update(self, z: np.ndarray, sigma: np.ndarray, stamp: float) -> str | None:
+    def update(
+        self, z: np.ndarray, sigma: np.ndarray, stamp: float, command: np.ndarray | None = None
+    ) -> str | None:
         """Fuse measurement z (4,) with std sigma (4,) taken at `stamp` [s].
 
+        command (4,): the command applied since the last update, if known (and a vehicle was
+        given, and the last update is one frame period back): the prediction then runs the
+        vehicle model (perception.process_model) with the smaller model-mismatch noise;
+        otherwise constant velocity.
         Returns None when fused (or used to initialise), else the reason it was gated out.
         """
         z = np.asarray(z, dtype=np.float64).reshape(N_MEAS).copy()
@@ -162,11 +187,16 @@ class DockingKalman:
             # step the piecewise-constant acceleration would tie velocity to position rigidly.
             substeps = max(1, math.ceil(dt / self.step_s - 1e-9))
             h = dt / substeps
-            kf.F = transition(h)
-            kf.Q = process_noise(h, self._accel_std)
-            for _ in range(substeps):
-                # x = F x ;  P = F P F' + Q
-                kf.predict()
+            # The model needs the command of every period it spans: only one period is known.
+            one_period = 0.0 < dt <= 1.5 * self.step_s
+            if command is not None and self.vehicle is not None and one_period:
+                self._predict_model(np.asarray(command, dtype=np.float64), h, substeps)
+            else:
+                kf.F = transition(h)
+                kf.Q = process_noise(h, self._accel_std)
+                for _ in range(substeps):
+                    # x = F x ;  P = F P F' + Q
+                    kf.predict()
         # Yaw innovation on the circle: bring z_psi within pi of the prediction.
         z[3] = kf.x[3, 0] + wrap_angle(z[3] - kf.x[3, 0])
         innovation = z - (kf.H @ kf.x).ravel()

@@ -5,7 +5,9 @@ rov/<vehicle>/camera/frame goes through the pipeline and yields one estimate on
 rov/<vehicle>/perception/estimate stamped with the frame's time. When frames stop coming the
 node keeps publishing the carried-forward estimate at the camera rate (the box widens, and is
 flagged invalid past the timeout), so the shield never acts on a silently stale interval.
-Bad frames give an invalid estimate and a logged reason; the node carries on.
+Bad frames give an invalid estimate and a logged reason; the node carries on. With
+[filter] process_model = "vehicle_model" the prediction uses the latest approved command
+(rov/<vehicle>/shield/command) when it is fresh.
 """
 
 from __future__ import annotations
@@ -17,9 +19,19 @@ from pathlib import Path
 from perception.config import CONFIG_DIR, load_camera, load_marker, load_perception
 from perception.interval import Estimate
 
-__all__ = ["POLL_S", "load_node_settings", "main", "to_message"]
+__all__ = [
+    "COMMAND_FRESH_S",
+    "POLL_S",
+    "applied_command",
+    "load_node_settings",
+    "main",
+    "to_message",
+]
 
 POLL_S = 0.005
+# An approved command older than this is not assumed applied (the driver's dead-man may have
+# gone to neutral).
+COMMAND_FRESH_S = 0.3
 log = logging.getLogger(__name__)
 
 
@@ -37,6 +49,15 @@ def load_node_settings(config_path: str):
     camera_path = path.parent / str(node_table.get("camera_config", "camera.toml"))
     cage_path = path.parent / str(node_table.get("cage_config", "cage.toml"))
     return load_perception(path, camera=load_camera(camera_path), marker=load_marker(cage_path))
+
+
+def applied_command(commands, now: float):
+    """The latest approved command as (4,) if it arrived within COMMAND_FRESH_S, else None
+    (unknown: the filter falls back to constant velocity)."""
+    got = commands.latest()
+    if got is None or now - got.received > COMMAND_FRESH_S:
+        return None
+    return got.message.as_tuple()
 
 
 def to_message(estimate: Estimate, stamp: float, seq: int):
@@ -58,7 +79,7 @@ def to_message(estimate: Estimate, stamp: float, seq: int):
 def main(config) -> int:
     """Run the perception node until SIGTERM/SIGINT (config: bus.node.NodeConfig)."""
     from bus import keys
-    from bus.messages import Frame, StateEstimate
+    from bus.messages import Command, Frame, StateEstimate
     from bus.node import run_node
     from perception.frames import decode_frame
     from perception.pipeline import Perception
@@ -70,6 +91,8 @@ def main(config) -> int:
     with run_node(config) as node:
         estimates = node.publisher(keys.PERCEPTION_ESTIMATE, StateEstimate)
         frames = node.subscriber(keys.CAMERA_FRAME, Frame)
+        # The approved command (what the driver sends): the vehicle-model prediction uses it.
+        commands = node.subscriber(keys.SHIELD_COMMAND, Command)
         last_received = None
         last_publish = time.monotonic()
         while node.sleep(POLL_S):
@@ -86,7 +109,7 @@ def main(config) -> int:
                 if gray is None:
                     result = pipeline.reject(reason, frame.stamp)
                 else:
-                    result = pipeline.process(gray, frame.stamp)
+                    result = pipeline.process(gray, frame.stamp, applied_command(commands, now))
                 if not result.frame_ok:
                     counts["bad_frames"] += 1
                 counts["detections"] += result.measurement is not None

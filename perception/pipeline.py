@@ -51,6 +51,11 @@ class Perception:
     def __init__(self, settings: PerceptionSettings) -> None:
         self.settings = settings
         self.detector = MarkerDetector(settings.marker)
+        vehicle = None
+        if settings.filter.process_model == "vehicle_model":
+            from shield.plant import load_vehicle
+
+            vehicle = load_vehicle()
         # A pause of more than 2.5 frame periods is a lost-marker gap (see DockingKalman).
         self.filter = DockingKalman(
             settings.filter,
@@ -58,6 +63,7 @@ class Perception:
             gap_s=2.5 / settings.camera.fps,
             k=bonferroni_k(settings.interval.coverage),
             step_s=1.0 / settings.camera.fps,
+            vehicle=vehicle,
         )
         self._last_stamp = -math.inf
 
@@ -66,8 +72,12 @@ class Perception:
         s = self.settings
         return observation_interval(self.filter.snapshot, stamp, s.filter, s.interval)
 
-    def process(self, image: Any, stamp: float) -> FrameResult:
-        """Run one frame taken at monotonic time `stamp` [s]."""
+    def process(self, image: Any, stamp: float, command: Any = None) -> FrameResult:
+        """Run one frame taken at monotonic time `stamp` [s].
+
+        command: the (surge, sway, heave, yaw) command applied since the previous frame, when
+        known (used by the "vehicle_model" process model; ignored when non-finite).
+        """
         if not (isinstance(stamp, int | float) and math.isfinite(stamp)):
             return self.reject(f"frame time stamp {stamp!r} is not a finite number", None)
         if stamp < self._last_stamp:
@@ -78,14 +88,22 @@ class Perception:
         if gray is None:
             return self.reject(reason, float(stamp))
         self._last_stamp = float(stamp)
+        if command is not None:
+            command = np.asarray(command, dtype=np.float64).reshape(-1)
+            if command.shape != (4,) or not np.all(np.isfinite(command)):
+                command = None
+            else:
+                command = np.clip(command, -1.0, 1.0)
         try:
-            return self.process_gray(gray, float(stamp))
+            return self.process_gray(gray, float(stamp), command)
         except Exception as error:  # noqa: BLE001 - a frame must never take the node down
             # OpenCV or linear-algebra breakdowns on a strange frame: drop the frame, loudly.
             log.exception("frame processing failed")
             return self.reject(f"processing failed: {type(error).__name__}: {error}", stamp)
 
-    def process_gray(self, gray: np.ndarray, stamp: float) -> FrameResult:
+    def process_gray(
+        self, gray: np.ndarray, stamp: float, command: np.ndarray | None = None
+    ) -> FrameResult:
         """Run a validated grayscale frame (see perception.frames)."""
         s = self.settings
         detection = self.detector.detect(gray)
@@ -95,7 +113,7 @@ class Perception:
         if isinstance(measurement, str):
             return FrameResult(self.estimate_at(stamp), True, True, None, measurement)
         sigma = s.noise.sigma(measurement.range_m, measurement.view_angle_rad)
-        gated = self.filter.update(measurement.pose, sigma, stamp)
+        gated = self.filter.update(measurement.pose, sigma, stamp, command)
         if gated is not None:
             return FrameResult(self.estimate_at(stamp), True, True, None, gated)
         return FrameResult(self.estimate_at(stamp), True, True, measurement, "")

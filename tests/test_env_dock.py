@@ -120,3 +120,50 @@ def test_imports_stay_light():
         "assert 'gymnasium' not in sys.modules and 'numpy' not in sys.modules, sorted(sys.modules)"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=30)
+
+
+def _reward_after(reward_settings, actions, initial=(-2.0, 0.1, 0.0, 0.1, 0.1, 0.0, 0.0, 0.0)):
+    env = BlueROVDockEnv(reward=reward_settings)
+    env.reset(seed=0, options={"initial_state": list(initial)})
+    return [env.step(np.asarray(a, dtype=np.float32))[1] for a in actions]
+
+
+def test_effort_penalty_is_minus_weight_times_squared_command():
+    from sim_stub.env import RewardSettings
+
+    action = [0.5, -1.0, 0.25, 0.75]  # exactly representable in float32
+    free = RewardSettings(effort_penalty=0.0, action_change_penalty=0.0)
+    taxed = RewardSettings(effort_penalty=0.2, action_change_penalty=0.0)
+    (r_free,) = _reward_after(free, [action])
+    (r_taxed,) = _reward_after(taxed, [action])
+    assert r_taxed - r_free == pytest.approx(-0.2 * float(np.sum(np.square(action))), abs=1e-12)
+
+
+def test_action_change_penalty_uses_the_previous_command_and_resets():
+    from sim_stub.env import RewardSettings
+
+    actions = [[0.5, 0.0, 0.0, 0.0], [0.5, 0.0, 0.0, 0.0], [-0.5, 0.25, 0.0, 0.0]]
+    free = RewardSettings(effort_penalty=0.0, action_change_penalty=0.0)
+    taxed = RewardSettings(effort_penalty=0.0, action_change_penalty=0.3)
+    differences = np.subtract(_reward_after(taxed, actions), _reward_after(free, actions))
+    # a_0 = 0 after reset; then no change; then a change of (-1, 0.25, 0, 0)
+    expected = [-0.3 * 0.25, 0.0, -0.3 * (1.0 + 0.0625)]
+    np.testing.assert_allclose(differences, expected, atol=1e-12)
+    # a second episode starts again from a_0 = 0
+    env = BlueROVDockEnv(reward=taxed)
+    env2 = BlueROVDockEnv(reward=free)
+    for e in (env, env2):
+        e.reset(seed=0, options={"initial_state": [-2.0, 0, 0, 0, 0, 0, 0, 0]})
+        e.step(np.ones(4, dtype=np.float32))
+        e.reset(seed=0, options={"initial_state": [-2.0, 0, 0, 0, 0, 0, 0, 0]})
+    a = np.array([0.5, 0, 0, 0], dtype=np.float32)
+    assert env.step(a)[1] - env2.step(a)[1] == pytest.approx(-0.3 * 0.25, abs=1e-12)
+
+
+@pytest.mark.parametrize("field", ["effort_penalty", "action_change_penalty", "time_penalty"])
+@pytest.mark.parametrize("value", [-0.1, float("nan")])
+def test_bad_reward_settings_are_rejected(field, value):
+    from sim_stub.env import RewardSettings
+
+    with pytest.raises(ValueError, match=field):
+        RewardSettings(**{field: value})

@@ -114,3 +114,41 @@ def test_after_a_gap_the_prior_is_worst_case_and_after_the_timeout_a_restart() -
     kf.update(np.array([-1.0, 0.0, 0.0, 0.0]), sigma, kf.snapshot.stamp + 2.0)
     assert kf.snapshot.updates == 1
     assert kf.snapshot.covariance[4, 4] == SETTINGS.filter.max_speed_m_s**2 / 3.0
+
+
+def test_vehicle_model_prediction_tracks_a_commanded_run_better_than_constant_velocity() -> None:
+    from perception.evaluation import _plant_simulate
+    from perception.process_model import to_cage_rates, to_docking
+    from shield.plant import load_vehicle
+
+    rng = np.random.default_rng(8)
+    state = np.array([-2.0, 0.1, 0.0, 0.2, 0.3, 0.1, 0.0, 0.05])
+    np.testing.assert_allclose(to_docking(to_cage_rates(state)), state, atol=1e-12)
+    vehicle = load_vehicle()
+    commands = np.clip(rng.normal(0.0, 0.7, (60, 4)), -1.0, 1.0)
+    counter = {"k": 0}
+
+    def policy(_states: np.ndarray) -> np.ndarray:
+        counter["k"] += 1
+        return commands[counter["k"] - 1][None, :]
+
+    truth = _plant_simulate()(state[None, :], policy, 60, vehicle, 0.1).states[0]
+    settings = dataclasses.replace(SETTINGS.filter, model_accel_fraction=0.05)
+    model = DockingKalman(settings, step_s=0.1, vehicle=vehicle)
+    plain = DockingKalman(settings, step_s=0.1)
+    sigma = np.array([0.01, 0.02, 0.003, 0.01])
+    errors = {"model": [], "plain": []}
+    for k in range(61):
+        z = truth[k, :4] + sigma * rng.standard_normal(4)
+        command = commands[k - 1] if k > 0 else None
+        assert model.update(z, sigma, 0.1 * k, command) is None
+        assert plain.update(z, sigma, 0.1 * k) is None
+        if k >= 20:
+            true_rates = to_cage_rates(truth[k])[4:]
+            for name, kf in (("model", model), ("plain", plain)):
+                error = kf.snapshot.mean[4:] - true_rates
+                errors[name].append(error)
+                # Within 4 sigma of the filter's own rate covariance.
+                assert np.all(np.abs(error) <= 4.0 * np.sqrt(np.diag(kf.snapshot.covariance)[4:]))
+    rms = {name: np.sqrt(np.mean(np.square(v), axis=0)) for name, v in errors.items()}
+    assert np.all(rms["model"] < rms["plain"])

@@ -6,18 +6,29 @@ import csv
 import json
 
 import numpy as np
+import pytest
 import torch
 
 from policy.actor import OBS_CENTRE, OBS_SCALE, load_actor
-from policy.train import TrainSettings, train
+from policy.train import TrainSettings, _make_env, train
 from shield.cli import main
 
 torch.set_num_threads(1)
 
 
 def test_short_training_run_exports_the_trained_actor(tmp_path):
-    settings = TrainSettings(timesteps=300, learning_starts=100, batch_size=32, buffer_size=1000)
+    settings = TrainSettings(
+        timesteps=300,
+        learning_starts=100,
+        batch_size=32,
+        buffer_size=1000,
+        smoothness_weight=1.0,
+        actor_weight_decay=1e-3,
+    )
     result = train(settings, tmp_path)
+    # weight decay on the actor's optimizer only
+    assert all(g["weight_decay"] == 1e-3 for g in result.model.actor.optimizer.param_groups)
+    assert all(g["weight_decay"] == 0 for g in result.model.critic.optimizer.param_groups)
     for path in (result.actor_pt, result.actor_onnx, result.curve_png, result.log_csv):
         assert path.is_file() and path.stat().st_size > 0
     assert result.curve_png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -47,3 +58,41 @@ def test_evaluate_command_rejects_bad_input(capsys):
     assert "--episodes" in capsys.readouterr().err
     assert main(["evaluate", "--episodes", "2", "--weights", "/nonexistent/actor.pt"]) == 2
     assert main(["train", "--timesteps", "0"]) == 2
+
+
+def test_exploration_noise_decays_linearly_in_the_second_part():
+    s = TrainSettings(timesteps=1000, exploration_sigma=0.2, final_exploration_sigma=0.05)
+    assert s.sigma_at(0) == s.sigma_at(500) == 0.2
+    assert s.sigma_at(750) == pytest.approx(0.125)
+    assert s.sigma_at(1000) == pytest.approx(0.05)
+    assert s.sigma_at(5000) == pytest.approx(0.05)
+
+
+def test_agent_sees_the_state_plus_bounded_noise():
+    half = np.array([0.03, 0.02, 0.01, 0.03, 0.05, 0.05, 0.03, 0.05])
+    env = _make_env(TrainSettings(observation_noise=tuple(half)))
+    errors = []
+    obs, _ = env.reset(seed=0)
+    for _ in range(30):
+        errors.append(obs * OBS_SCALE + OBS_CENTRE - env.unwrapped.state)
+        obs, *_ = env.step(np.zeros(4, dtype=np.float32))
+    errors = np.abs(np.array(errors))
+    assert np.all(errors <= half + 1e-5)  # float32 observation
+    assert np.all(errors.max(axis=0) > 0.5 * half)  # the noise is really there
+    quiet = _make_env(TrainSettings(observation_noise=(0.0,) * 8))
+    obs, _ = quiet.reset(seed=0)
+    np.testing.assert_allclose(obs * OBS_SCALE + OBS_CENTRE, quiet.unwrapped.state, atol=1e-5)
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"observation_noise": (0.03,) * 7},
+        {"smoothness_box": (-0.1,) * 8},
+        {"sigma_decay_start": 1.5},
+        {"smoothness_weight": -1.0},
+    ],
+)
+def test_bad_train_settings_are_rejected(bad):
+    with pytest.raises(ValueError, match="TrainSettings"):
+        TrainSettings(**bad)

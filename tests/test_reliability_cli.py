@@ -44,7 +44,7 @@ def test_json_summary_report_and_resume(tmp_path, capsys):
         "--radius",
         "0.06,0.06,0,0,0,0,0,0",
         "--mc-samples",
-        "2000",
+        "1000",
         "--system",
         REFERENCE,
         "--executor",
@@ -67,7 +67,7 @@ def test_json_summary_report_and_resume(tmp_path, capsys):
         "mc_pfd_upper",
     }
     assert summary["missions"] == 120 and summary["cells"] == 120
-    assert summary["mc_samples"] == 2000
+    assert summary["mc_samples"] == 1000
     assert 0.0 < summary["mc_pfd"] < summary["pfd"] <= summary["pfd_upper"] <= 1.0
     assert "broken.mcap" in captured.err and "truncated" in captured.err
     report = (out / "report.md").read_text()

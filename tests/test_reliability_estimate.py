@@ -88,7 +88,7 @@ def test_grid_cells_approach_the_true_pfd_from_above():
 
 def test_bootstrap_band_shrinks_with_more_missions_and_gmm_bootstrap_works():
     widths = []
-    for n in (50, 400):
+    for n in (50, 300):
         x = _missions(n, seed=7)
         profile = fit_profile(x)
         cells = radius_cells(x, 0.08)

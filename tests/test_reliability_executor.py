@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -90,13 +89,17 @@ def test_interrupted_run_resumes_from_the_cache(tmp_path):
     lines = cache_file.read_text().splitlines()
     cache_file.write_text("\n".join(lines[:-1]) + "\n" + lines[-1][:25])
     resumed = run_cells(Checkerboard(str(calls)), lo, hi, settings)
-    assert resumed.n_cached == 19 and resumed.n_computed == 21
-    assert _computed(calls) == 21
+    assert resumed.n_cached == 16 and resumed.n_computed == 24  # the torn chunk is redone
+    assert _computed(calls) == 24
     assert _same(resumed.results, clean.results)
     again = run_cells(Checkerboard(str(calls)), lo, hi, settings)
     assert again.n_cached == 40 and _computed(calls) == 0
-    # Another fingerprint does not reuse these results.
-    assert all(json.loads(line)["key"] for line in cache_file.read_text().splitlines()[:-1])
+    assert len(cache_file.read_text().splitlines()) == 10  # one line per chunk
+    # More cells appended: the earlier chunks come from the cache.
+    lo2, hi2 = np.vstack([lo, lo[:3] + 5]), np.vstack([hi, hi[:3] + 5])
+    grown = run_cells(Checkerboard(str(calls)), lo2, hi2, settings)
+    assert grown.n_cached == 40 and grown.n_computed == 3
+    assert _same(grown.results[:40], clean.results)
 
 
 @pytest.mark.integration

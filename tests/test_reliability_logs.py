@@ -110,7 +110,7 @@ def test_damaged_file_is_reported_and_skipped_without_losing_the_others(tmp_path
     if damage == "truncate_half":
         bad.write_bytes(data[: len(data) // 2])
     elif damage == "truncate_tail":
-        bad.write_bytes(data[:-5])
+        bad.write_bytes(data[:-5])  # inside the footer: the one chunk is still whole
     elif damage == "flip_bytes":
         raw = bytearray(data)
         for k in range(len(raw) // 3, len(raw) // 3 + 16):
@@ -132,12 +132,13 @@ def test_damaged_file_is_reported_and_skipped_without_losing_the_others(tmp_path
     else:
         bad.unlink()
     result = read_flight_logs([tmp_path / "good1.mcap", bad, tmp_path / "good2.mcap"])
-    assert [m.mission_id for m in result.missions] == [f"a{i}" for i in range(5)] + [
+    kept = [f"c{i}" for i in range(6)] if damage == "truncate_tail" else []
+    assert [m.mission_id for m in result.missions] == [f"a{i}" for i in range(5)] + kept + [
         f"b{i}" for i in range(4)
     ]
     assert len(result.problems) == 1
     problem = result.problems[0]
-    assert problem.path == str(bad) and problem.skipped
+    assert problem.path == str(bad) and problem.skipped == (damage != "truncate_tail")
     expected = {
         "truncate_half": "truncated",
         "truncate_tail": "truncated",
@@ -175,3 +176,29 @@ def test_messages_encoded_by_the_bus_codec_are_read(tmp_path):
     assert result.problems == ()
     (mission,) = result.missions
     assert mission.initial_state == state and mission.outcome == "collision"
+
+
+def test_a_killed_recorder_file_keeps_its_complete_chunks(tmp_path):
+    recs = _records(40, 6)
+    path = tmp_path / "killed.mcap"
+    write_mission_log(path, recs, chunk_size=512)  # many small chunks
+    data = path.read_bytes()
+    path.write_bytes(data[: int(len(data) * 0.6)])
+    result = read_flight_logs([path])
+    (problem,) = result.problems
+    assert problem.kind == "truncated" and not problem.skipped
+    ids = [m.mission_id for m in result.missions]
+    assert 5 < len(ids) < 40 and ids == [r.mission_id for r in recs[: len(ids)]]
+    np.testing.assert_array_equal(
+        result.initial_states(), np.array([r.initial_state for r in recs[: len(ids)]])
+    )
+
+
+def test_an_end_in_the_next_rotated_file_is_matched(tmp_path):
+    state = [0.1] * 8
+    _raw_log(tmp_path / "1.mcap", [_start("split", state, 5)])
+    end = json.dumps({"event": "end", "mission_id": "split", "outcome": "timeout"}).encode()
+    _raw_log(tmp_path / "2.mcap", [(50, end)])
+    result = read_flight_logs([tmp_path / "1.mcap", tmp_path / "2.mcap"])
+    assert result.problems == ()
+    assert [(m.mission_id, m.outcome) for m in result.missions] == [("split", "timeout")]

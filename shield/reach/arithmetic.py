@@ -20,7 +20,8 @@ if TYPE_CHECKING:
     from shield.reach.taylor_model import TaylorModel
 
 
-def _tm_class() -> type[TaylorModel]:
+def tm_class() -> type[TaylorModel]:
+    """The TaylorModel class (imported lazily: taylor_model imports this module)."""
     from shield.reach.taylor_model import TaylorModel
 
     return TaylorModel
@@ -45,7 +46,8 @@ def pad_symbols(tm: TaylorModel, n_symbols: int) -> np.ndarray:
     return relayout(tm, tm.degree, n_symbols)
 
 
-def _check_same_basis(a: TaylorModel, b: TaylorModel) -> None:
+def check_same_basis(a: TaylorModel, b: TaylorModel) -> None:
+    """Raise ValueError unless a and b share one monomial basis."""
     if a.basis is not b.basis and a.basis != b.basis:
         raise ValueError(
             f"Taylor models over different bases: (n_vars={a.basis.n_vars}, "
@@ -59,11 +61,11 @@ def align_all(models: Sequence[TaylorModel]) -> list[TaylorModel]:
         raise ValueError("need at least one Taylor model")
     first = models[0]
     for m in models[1:]:
-        _check_same_basis(first, m)
+        check_same_basis(first, m)
     degree = max(m.degree for m in models)
     n_symbols = max(m.n_symbols for m in models)
     n_coeffs = first.basis.prefix_size(degree)
-    tm_cls = _tm_class()
+    tm_cls = tm_class()
     return [
         tm_cls._unsafe(
             relayout(m, degree, n_symbols), n_coeffs, m.rem_lo, m.rem_hi, m.basis, degree
@@ -72,7 +74,8 @@ def align_all(models: Sequence[TaylorModel]) -> list[TaylorModel]:
     ]
 
 
-def _has_remainder(tm: TaylorModel) -> bool:
+def has_remainder(tm: TaylorModel) -> bool:
+    """True if any model of tm has a non-zero interval remainder."""
     return bool(tm.rem_lo.any() or tm.rem_hi.any())
 
 
@@ -105,10 +108,10 @@ def _expand_batch(a: TaylorModel, value: np.ndarray | float) -> tuple:
 
 def add(a: TaylorModel, b: Any) -> TaylorModel:
     """a + b for a Taylor model a and a Taylor model, scalar or per-model array b."""
-    tm_cls = _tm_class()
+    tm_cls = tm_class()
     if not isinstance(b, tm_cls):
         return add_constant(a, b)
-    _check_same_basis(a, b)
+    check_same_basis(a, b)
     degree = max(a.degree, b.degree)
     n_symbols = max(a.n_symbols, b.n_symbols)
     data = relayout(a, degree, n_symbols) + relayout(b, degree, n_symbols)
@@ -121,7 +124,7 @@ def add(a: TaylorModel, b: Any) -> TaylorModel:
 
 def sub(a: TaylorModel, b: Any) -> TaylorModel:
     """a - b."""
-    tm_cls = _tm_class()
+    tm_cls = tm_class()
     if isinstance(b, tm_cls):
         return add(a, neg(b))
     return add_constant(a, -np.asarray(_as_float_array(b, "subtract")))
@@ -129,7 +132,7 @@ def sub(a: TaylorModel, b: Any) -> TaylorModel:
 
 def neg(a: TaylorModel) -> TaylorModel:
     """-a (exact)."""
-    return _tm_class()._unsafe(-a.data, a.n_coeffs, -a.rem_hi, -a.rem_lo, a.basis, a.degree)
+    return tm_class()._unsafe(-a.data, a.n_coeffs, -a.rem_hi, -a.rem_lo, a.basis, a.degree)
 
 
 def add_constant(a: TaylorModel, value: Any) -> TaylorModel:
@@ -141,7 +144,7 @@ def add_constant(a: TaylorModel, value: Any) -> TaylorModel:
     err = rounding.single_op_error(np.abs(data[..., 0]), 1)
     lo = rounding.add_down(rem_lo, -err)
     hi = rounding.add_up(rem_hi, err)
-    return _tm_class()._unsafe(data, a.n_coeffs, lo, hi, a.basis, a.degree)
+    return tm_class()._unsafe(data, a.n_coeffs, lo, hi, a.basis, a.degree)
 
 
 def scale(a: TaylorModel, factor: Any) -> TaylorModel:
@@ -150,13 +153,13 @@ def scale(a: TaylorModel, factor: Any) -> TaylorModel:
     data = a.data * (factor if isinstance(factor, float) else factor[..., None])
     # Each coefficient is one rounded product.
     err = rounding.single_op_error(np.abs(data).sum(axis=-1), data.shape[-1])
-    if _has_remainder(a):
+    if has_remainder(a):
         lo, hi = rounding.interval_scale(factor, a.rem_lo, a.rem_hi)
         lo = rounding.add_down(lo, -err)
         hi = rounding.add_up(hi, err)
     else:
         lo, hi = -err, err
-    return _tm_class()._unsafe(data, a.n_coeffs, lo, hi, a.basis, a.degree)
+    return tm_class()._unsafe(data, a.n_coeffs, lo, hi, a.basis, a.degree)
 
 
 def divide(a: TaylorModel, divisor: Any) -> TaylorModel:
@@ -170,7 +173,7 @@ def divide(a: TaylorModel, divisor: Any) -> TaylorModel:
     q2 = a.rem_hi / divisor
     lo = -rounding.add_up(-rounding.down(np.minimum(q1, q2)), err)
     hi = rounding.add_up(rounding.up(np.maximum(q1, q2)), err)
-    return _tm_class()._unsafe(data, a.n_coeffs, lo, hi, a.basis, a.degree)
+    return tm_class()._unsafe(data, a.n_coeffs, lo, hi, a.basis, a.degree)
 
 
 # Derived weight arrays of read-only (immutable) weight matrices, keyed by id and checked by a
@@ -213,7 +216,7 @@ def affine(W: Any, tm: TaylorModel, b: Any = None) -> TaylorModel:
     data = np.matmul(W, tm.data)
     # Magnitudes of all the dot products' terms, per output model.
     magnitude = np.abs(tm.data).sum(axis=-1)
-    has_rem = _has_remainder(tm)
+    has_rem = has_remainder(tm)
     if has_rem:
         magnitude = magnitude + 2.0 * np.maximum(-tm.rem_lo, tm.rem_hi)
     abs_total = magnitude @ abs_w_t
@@ -233,7 +236,7 @@ def affine(W: Any, tm: TaylorModel, b: Any = None) -> TaylorModel:
     else:
         lo = -err
         hi = err
-    return _tm_class()._unsafe(data, tm.n_coeffs, lo, hi, tm.basis, tm.degree)
+    return tm_class()._unsafe(data, tm.n_coeffs, lo, hi, tm.basis, tm.degree)
 
 
 # --------------------------------------------------------------------------- selection
@@ -246,4 +249,4 @@ def where(mask: Any, a: TaylorModel, b: TaylorModel) -> TaylorModel:
     data = np.where(mask[..., None], a.data, b.data)
     lo = np.where(mask, a.rem_lo, b.rem_lo)
     hi = np.where(mask, a.rem_hi, b.rem_hi)
-    return _tm_class()._unsafe(data, a.n_coeffs, lo, hi, a.basis, a.degree)
+    return tm_class()._unsafe(data, a.n_coeffs, lo, hi, a.basis, a.degree)

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from shield.reach import rounding
-from shield.reach.arithmetic import _check_same_basis, _has_remainder, _tm_class, pad_symbols
+from shield.reach.arithmetic import check_same_basis, has_remainder, pad_symbols, tm_class
 from shield.reach.basis import ProductTable
 from shield.reach.bounds import poly_range
 
@@ -46,7 +46,7 @@ def multiply(
     All symmetric contributions (truncation, symbol cross terms, products with symmetric
     remainders, rounding) are summed as non-negative magnitudes and rounded up once.
     """
-    _check_same_basis(a, b)
+    check_same_basis(a, b)
     same = a is b
     basis = a.basis
     ma, mb = a.n_coeffs, b.n_coeffs
@@ -93,8 +93,8 @@ def multiply(
         sym_a = sym_b = 0.0
         data = poly
 
-    rem_a = _has_remainder(a)
-    rem_b = rem_a if same else _has_remainder(b)
+    rem_a = has_remainder(a)
+    rem_b = rem_a if same else has_remainder(b)
     interval_part = None
     if rem_a or rem_b:
         symmetric = _symmetric_remainder(a) and (same or _symmetric_remainder(b))
@@ -131,15 +131,20 @@ def multiply(
     n_underflow = (n_terms + 1) * (n_summed + 1) + n_ops
     radius = rounding.inflate_nonneg(total, n_ops, n_underflow)
     lo = -radius
-    hi = (
-        radius
-        if isinstance(hi_extra, float)
-        else rounding.add_up(radius, rounding.inflate_nonneg(hi_extra, n_ops))
-    )
+    hi = radius
+    if not isinstance(hi_extra, float):
+        # Squares widen only the upper end: [-R, R + e]. Re-centre to keep the remainder
+        # symmetric (later products then take the cheaper symmetric path): c0 += s with
+        # s >= e / 2, remainder [-(R + s + d), R + s + d], d the rounding error of c0 + s.
+        shift = rounding.up(0.5 * rounding.inflate_nonneg(hi_extra, n_ops))
+        data[..., 0] += shift
+        shift_err = rounding.single_op_error(np.abs(data[..., 0]), 1)
+        hi = rounding.sum_up(radius, shift, shift_err)
+        lo = -hi
     if interval_part is not None:
         lo = rounding.add_down(lo, interval_part[0])
         hi = rounding.add_up(hi, interval_part[1])
-    return _tm_class()._unsafe(
+    return tm_class()._unsafe(
         data, mo, np.minimum(lo, 0.0), np.maximum(hi, 0.0), basis, table.out_degree
     )
 

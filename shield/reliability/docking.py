@@ -161,17 +161,19 @@ def run_period() -> float:
     return load_profile().control_period_s
 
 
+def _box_rng(lo: np.ndarray, hi: np.ndarray) -> np.random.Generator:
+    """A generator seeded by a box's exact bounds: the same draws in any batch."""
+    words = np.frombuffer(np.concatenate([lo, hi]).astype(np.float64).tobytes(), np.uint32)
+    return np.random.default_rng([int(w) for w in words])
+
+
 def _search(lo: np.ndarray, hi: np.ndarray, config: ReliabilityConfig) -> list[Any]:
     """Per box (B, 8): a Violated verdict with a simulated colliding trajectory, or None."""
     from shield.reach.verdict import Counterexample, Violated
 
     k = config.search_samples
     # Draws seeded by each box's own bounds, so a box gets the same ones in any batch.
-    u = np.stack([
-        np.random.default_rng(list(np.frombuffer(np.concatenate([a, b]).tobytes(), np.uint32)))
-        .uniform(size=(k, 8))
-        for a, b in zip(lo, hi, strict=True)
-    ])  # fmt: skip
+    u = np.stack([_box_rng(a, b).uniform(size=(k, 8)) for a, b in zip(lo, hi, strict=True)])
     starts = lo[:, None, :] + (hi - lo)[:, None, :] * u
     starts[:, 0] = 0.5 * (lo + hi)
     flat = starts.reshape(-1, 8)

@@ -19,13 +19,13 @@ them with replacement and recomputes pfd on the same cells and verdicts; the one
 upper bound is the `confidence` quantile of the replicates (and never below pfd). For a KDE
 the resampled fit is the same kernels re-weighted by how often each mission was drawn (the
 bandwidth is kept at its full-data value), so B replicates cost one matrix product; a GMM is
-refitted on each resample.
+refitted on each resample with the full-data number of components.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -218,10 +218,12 @@ def _bootstrap_credit(
         counts = rng.multinomial(n, np.full(n, 1.0 / n), size=settings.bootstrap)
         return (counts / n) @ credit_k.T
     fixed = profile.scales[0] == 0
+    # Same number of components as the full-data fit (no BIC search per replicate).
+    refit = replace(profile_settings, method="gmm", gmm_components=profile.n_components)
     out = np.zeros((settings.bootstrap, n_cells))
     for b in range(settings.bootstrap):
         resample = x[rng.integers(0, n, n)]
-        replicate = fit_profile(resample, profile_settings, fixed_dims=fixed)
+        replicate = fit_profile(resample, refit, fixed_dims=fixed)
         out[b] = (
             _component_credit(replicate, verified_pieces, n_cells, box_cell) @ replicate.weights
         )

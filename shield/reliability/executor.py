@@ -5,9 +5,12 @@ Whatever the executor, the results come back in cell order and are the same (the
 function is deterministic; the tests check it).
 
 Resumable: with a cache directory, each finished chunk is appended to
-``<cache_dir>/<fingerprint>.jsonl`` (one JSON line per cell, keyed by a hash of the cell's
-exact bounds, flushed and fsync'ed), so an interrupted run re-verifies only what was not
-finished. A half-written last line (the process was killed mid-write) is ignored.
+``<cache_dir>/<fingerprint>.jsonl`` (one JSON line per chunk, keyed by a hash of its cells'
+exact bounds, flushed and fsync'ed), so an interrupted run re-verifies only the chunks it had
+not finished. Chunks are fixed slices of the cell list (chunk_size cells), so a resumed run
+batches exactly as a clean one and gives the same results; cells appended to the list (more
+missions) leave the earlier chunks, and their cache entries, unchanged. A half-written last
+line (the process was killed mid-write) is dropped and its chunk redone.
 
 Progress: a tqdm bar (on stderr) with cells done, rate and time left.
 """
@@ -43,7 +46,8 @@ class ExecutorSettings:
     """kind: "serial" (in this process), "local" (process pool), "ray". workers: pool size
     (None = all cores). address: Ray cluster address (None = start or reuse a local one).
     chunk_size: cells per task (one batched verifier call); the same whatever the executor,
-    so that the batches, and with them the results, do not depend on it. cache_dir: where finished cells are kept (None = no cache)."""
+    so that the batches, and with them the results, do not depend on it.
+    cache_dir: where finished cells are kept (None = no cache)."""
 
     kind: Literal["serial", "local", "ray"] = "local"
     workers: int | None = None
@@ -66,8 +70,9 @@ class RunReport:
     n_computed: int
 
 
-def cell_key(fingerprint: str, lo: np.ndarray, hi: np.ndarray) -> str:
-    """Cache key of one cell: its exact float64 bounds and the cell function's fingerprint."""
+def chunk_key(fingerprint: str, lo: np.ndarray, hi: np.ndarray) -> str:
+    """Cache key of one chunk: the exact float64 bounds of all its cells, in order, and the
+    cell function's fingerprint."""
     h = hashlib.sha256(fingerprint.encode())
     h.update(np.ascontiguousarray(lo, dtype=np.float64).tobytes())
     h.update(np.ascontiguousarray(hi, dtype=np.float64).tobytes())
@@ -75,35 +80,32 @@ def cell_key(fingerprint: str, lo: np.ndarray, hi: np.ndarray) -> str:
 
 
 class _Cache:
+    """Finished chunks: one JSON line per chunk, {"key": ..., "results": [...]}."""
+
     def __init__(self, directory: Path | None, fingerprint: str, d: int) -> None:
-        self.d = d
-        self.entries: dict[str, CellResult] = {}
+        self.entries: dict[str, list[CellResult]] = {}
         self.path = None if directory is None else Path(directory) / f"{fingerprint}.jsonl"
         if self.path is not None and self.path.exists():
             good, damaged = [], False
             for line in self.path.read_text().splitlines():
                 try:
                     obj = json.loads(line)
-                    self.entries[obj["key"]] = CellResult.from_json(obj["result"], d)
+                    self.entries[obj["key"]] = [CellResult.from_json(r, d) for r in obj["results"]]
                     good.append(line)
                 except (json.JSONDecodeError, KeyError, TypeError, ValueError):
-                    damaged = True  # a line cut short by an interruption: that cell is redone
+                    damaged = True  # a line cut short by an interruption: that chunk is redone
             if damaged:
                 # Rewrite without it, so that the next append starts on a fresh line.
                 self.path.write_text("".join(line + "\n" for line in good))
 
-    def add(self, keys: Sequence[str], results: Sequence[CellResult]) -> None:
-        for k, r in zip(keys, results, strict=True):
-            self.entries[k] = r
+    def add(self, key: str, results: Sequence[CellResult]) -> None:
+        self.entries[key] = list(results)
         if self.path is None:
             return
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        lines = "".join(
-            json.dumps({"key": k, "result": r.to_json()}) + "\n"
-            for k, r in zip(keys, results, strict=True)
-        )
+        line = json.dumps({"key": key, "results": [r.to_json() for r in results]}) + "\n"
         with self.path.open("a") as f:
-            f.write(lines)
+            f.write(line)
             f.flush()
             os.fsync(f.fileno())
 
@@ -171,13 +173,13 @@ def run_cells(
     hi = np.asarray(hi, dtype=np.float64)
     n, d = lo.shape
     cache = _Cache(settings.cache_dir, fn.fingerprint, d)
-    keys = [cell_key(fn.fingerprint, lo[i], hi[i]) for i in range(n)]
-    todo = np.array([i for i in range(n) if keys[i] not in cache.entries], dtype=int)
-    n_cached = n - todo.size
-    chunk_index = [
-        todo[i : i + settings.chunk_size] for i in range(0, todo.size, settings.chunk_size)
-    ]
-    chunks = [(lo[idx], hi[idx]) for idx in chunk_index]
+    # Chunks are fixed slices of the whole cell list, whatever is cached: a batched verifier
+    # may depend on which boxes share its call, so a chunk is only ever redone whole.
+    bounds = [(s, min(s + settings.chunk_size, n)) for s in range(0, n, settings.chunk_size)]
+    keys = [chunk_key(fn.fingerprint, lo[a:b], hi[a:b]) for a, b in bounds]
+    todo = [c for c, key in enumerate(keys) if key not in cache.entries]
+    n_cached = n - sum(bounds[c][1] - bounds[c][0] for c in todo)
+    chunks = [(lo[bounds[c][0] : bounds[c][1]], hi[bounds[c][0] : bounds[c][1]]) for c in todo]
     if settings.kind == "serial" or len(chunks) <= 1 and settings.kind == "local":
         stream = _serial(fn, chunks)
     elif settings.kind == "local":
@@ -196,7 +198,7 @@ def run_cells(
     )
     try:
         for i, results in stream:
-            cache.add([keys[k] for k in chunk_index[i]], results)
+            cache.add(keys[todo[i]], results)
             bar.update(len(results))
             if on_progress is not None:
                 on_progress(int(bar.n), n)
@@ -205,4 +207,5 @@ def run_cells(
         close = getattr(stream, "close", None)
         if close is not None:
             close()
-    return RunReport([cache.entries[k] for k in keys], n_cached, int(todo.size))
+    results = [r for key in keys for r in cache.entries[key]]
+    return RunReport(results, n_cached, n - n_cached)

@@ -22,12 +22,15 @@ there the observation-interval centre at start, or the simulator's ``sim/truth``
 there is one).  Every other channel (camera, shield decisions, Foxglove scene entities, ...)
 is ignored, so a full recorder log is a valid input.
 
-Robustness: each file is read on its own.  A file that is not MCAP, is truncated, fails a CRC,
-or has no mission channel ("foreign") is reported as a `FileProblem` and contributes no
-mission; a single malformed mission message (bad JSON, missing field, wrong length,
-non-finite number) is reported and skipped, and the rest of that file is kept; the same
-mission seen twice (e.g. a file given twice) is kept once and reported.  Nothing from the
-other files is lost.
+Robustness: each file is read on its own. A file that is not MCAP, fails a CRC check, or
+has no mission channel ("foreign") is reported as a `FileProblem` and skipped whole. A file
+cut short (the recorder was killed mid-write: no footer, a partial last chunk) is reported,
+and the mission events in its complete chunks before the cut are kept (they passed their CRC
+checks); a file cut inside its first chunk has nothing to keep and is skipped. A malformed
+mission message (bad JSON, missing field, wrong length, non-finite number) is reported and
+skipped, the rest of that file kept. An "end" is matched to its "start" across files (the
+recorder rotates files); the same start seen twice (a file given twice) is kept once and
+reported. Nothing from the other files is lost.
 """
 
 from __future__ import annotations
@@ -207,7 +210,19 @@ def _parse_event(payload: bytes) -> dict[str, Any]:
     return out
 
 
-def _read_one_file(path: Path) -> tuple[list[Mission], list[FileProblem]]:
+@dataclass(frozen=True)
+class _Event:
+    path: str
+    log_time: int
+    vehicle: str
+    event: str
+    mission_id: str
+    initial_state: tuple[float, ...] | None
+    outcome: str | None
+
+
+def _read_events(path: Path) -> tuple[list[_Event], list[FileProblem]]:
+    """The parsed mission events of one file and what was wrong with it."""
     from mcap.reader import NonSeekingReader
 
     name = str(path)
@@ -215,11 +230,12 @@ def _read_one_file(path: Path) -> tuple[list[Mission], list[FileProblem]]:
         return [], [FileProblem(name, "missing", "no such file", True)]
     if path.is_file() and path.stat().st_size == 0:
         return [], [FileProblem(name, "not_mcap", "empty file", True)]
-    events: list[tuple[int, str, bytes]] = []
+    raw: list[tuple[int, str, bytes]] = []
+    problems: list[FileProblem] = []
     try:
         with path.open("rb") as stream:
-            # Linear read with CRC checks: a truncated file fails at its end, whatever its
-            # summary section says.
+            # Linear read with CRC checks: a truncated file fails at its cut, whatever its
+            # summary says, after yielding every complete chunk before it.
             reader = NonSeekingReader(stream, validate_crcs=True)
             for _schema, channel, message in reader.iter_messages(log_time_order=False):
                 match = MISSION_TOPIC_PATTERN.match(channel.topic)
@@ -230,94 +246,110 @@ def _read_one_file(path: Path) -> tuple[list[Mission], list[FileProblem]]:
                         f"channel {channel.topic!r} has message encoding "
                         f"{channel.message_encoding!r}, expected 'json'"
                     )
-                events.append((message.log_time, match.group(1), bytes(message.data)))
+                raw.append((message.log_time, match.group(1), bytes(message.data)))
     except OSError as exc:
         return [], [FileProblem(name, "unreadable", str(exc), True)]
     except _ForeignLayoutError as exc:
         return [], [FileProblem(name, "foreign", str(exc), True)]
-    except Exception as exc:  # noqa: BLE001 - any decoder failure makes the file unusable
+    except Exception as exc:  # noqa: BLE001 - any decoder failure is reported for this file
         kind, detail = _classify_read_error(exc)
-        return [], [FileProblem(name, kind, detail, True)]
-    if not events:
+        if kind != "truncated" or not raw:
+            return [], [FileProblem(name, kind, detail, True)]
+        # A recorder killed mid-write leaves a file cut inside its last chunk: the complete
+        # chunks before the cut are intact (CRC-checked), so their events are kept.
+        problems.append(
+            FileProblem(name, kind, f"{detail}; {len(raw)} mission events before it kept", False)
+        )
+    if not raw and not problems:
         return [], [FileProblem(name, "foreign", "no rov/<vehicle>/mission channel", True)]
-
-    problems: list[FileProblem] = []
-    starts: dict[tuple[str, str], tuple[int, tuple[float, ...]]] = {}
-    outcomes: dict[tuple[str, str], str | None] = {}
-    for log_time, vehicle, payload in sorted(events, key=lambda e: e[0]):
+    events: list[_Event] = []
+    for log_time, vehicle, payload in sorted(raw, key=lambda e: e[0]):
         try:
             ev = _parse_event(payload)
         except ValueError as exc:
-            problems.append(
-                FileProblem(
-                    name,
-                    "bad_message",
-                    f"rov/{vehicle}/mission at log time {log_time}: {exc}",
-                    False,
-                )
-            )
+            where = f"rov/{vehicle}/mission at log time {log_time}"
+            problems.append(FileProblem(name, "bad_message", f"{where}: {exc}", False))
             continue
-        key = (vehicle, ev["mission_id"])
-        if ev["event"] == "start":
-            if key in starts:
-                problems.append(
-                    FileProblem(name, "duplicate", f"second start of mission {key[1]!r}", False)
-                )
-                continue
-            starts[key] = (log_time, ev["initial_state"])
-        else:
-            if key not in starts:
-                problems.append(
-                    FileProblem(
-                        name, "unmatched_end", f"end of mission {key[1]!r} without start", False
-                    )
-                )
-                continue
-            outcomes[key] = ev["outcome"]
-    missions = [
-        Mission(name, vehicle, mid, state, t, outcomes.get((vehicle, mid)))
-        for (vehicle, mid), (t, state) in sorted(starts.items(), key=lambda kv: kv[1][0])
-    ]
-    return missions, problems
+        events.append(
+            _Event(
+                name,
+                log_time,
+                vehicle,
+                ev["event"],
+                ev["mission_id"],
+                ev.get("initial_state"),
+                ev.get("outcome"),
+            )
+        )
+    return events, problems
 
 
 def read_flight_logs(paths: Iterable[str | Path]) -> LogReadResult:
     """Read every mission from the given MCAP files (a directory means its *.mcap files).
 
-    Missions are returned in file order, then log-time order. The same (vehicle, mission_id,
-    start log time) seen in two files is kept once and reported as a duplicate.
+    Missions are returned in file order, then log-time order. An "end" is matched to its
+    "start" across files (a rotating recorder may split a mission over two files). The same
+    start (vehicle, mission_id, log time) seen twice is kept once and reported.
     """
-    missions: list[Mission] = []
     problems: list[FileProblem] = []
     files_read: list[str] = []
-    seen: set[tuple[str, str, int]] = set()
+    starts: dict[tuple[str, str], _Event] = {}
+    order: list[tuple[str, str]] = []
+    ends: list[_Event] = []
     for path in _expand_paths(paths):
-        found, file_problems = _read_one_file(path)
+        events, file_problems = _read_events(path)
         problems.extend(file_problems)
         if not any(p.skipped for p in file_problems):
             files_read.append(str(path))
-        repeated = []
-        for m in found:
-            key = (m.vehicle, m.mission_id, m.start_log_time_ns)
-            if key in seen:
-                repeated.append(m.mission_id)
-                continue
-            seen.add(key)
-            missions.append(m)
+        repeated: list[str] = []
+        for ev in events:
+            key = (ev.vehicle, ev.mission_id)
+            if ev.event == "end":
+                ends.append(ev)
+            elif key not in starts:
+                starts[key] = ev
+                order.append(key)
+            elif starts[key].log_time == ev.log_time:
+                repeated.append(ev.mission_id)
+            else:
+                detail = f"second start of mission {ev.mission_id!r} (first in {starts[key].path})"
+                problems.append(FileProblem(str(path), "duplicate", detail, False))
         if repeated:
             detail = f"{len(repeated)} mission(s) already read from an earlier file, e.g. "
             problems.append(FileProblem(str(path), "duplicate", detail + repr(repeated[0]), False))
-    return LogReadResult(tuple(missions), tuple(problems), tuple(files_read))
+    outcomes: dict[tuple[str, str], str | None] = {}
+    for ev in ends:
+        key = (ev.vehicle, ev.mission_id)
+        if key not in starts:
+            detail = f"end of mission {ev.mission_id!r} without a start in any file"
+            problems.append(FileProblem(ev.path, "unmatched_end", detail, False))
+        else:
+            outcomes[key] = ev.outcome
+    missions = tuple(
+        Mission(
+            starts[k].path,
+            k[0],
+            k[1],
+            starts[k].initial_state or (),
+            starts[k].log_time,
+            outcomes.get(k),
+        )
+        for k in order
+    )
+    return LogReadResult(missions, tuple(problems), tuple(files_read))
 
 
 def write_mission_log(
-    path: str | Path, missions: Sequence[MissionRecord], vehicle: str = "rov1"
+    path: str | Path,
+    missions: Sequence[MissionRecord],
+    vehicle: str = "rov1",
+    chunk_size: int = 1024 * 1024,
 ) -> None:
     """Write missions in the minimal layout (a converter target for other systems' logs)."""
     from mcap.writer import Writer
 
     with Path(path).open("wb") as stream:
-        writer = Writer(stream)
+        writer = Writer(stream, chunk_size=chunk_size)
         writer.start(profile="", library="rovshield-reliability")
         schema_id = writer.register_schema(
             name="MissionEvent",

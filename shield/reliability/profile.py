@@ -48,15 +48,17 @@ class ProfileSettings:
     """How to fit the OP.
 
     method: "kde" or "gmm". bandwidth: "scott" | "silverman" | "cv" or a positive factor c
-    (KDE only). gmm_max_components: largest mixture tried (BIC picks). fixed_tol: a component
-    whose sample range is <= fixed_tol (in its own unit) is fixed. min_scale: smallest kernel
-    width in any active component (same unit as the component), so that a prefix of the data
-    with a repeated value still gives a proper density.
+    (KDE only). gmm_max_components: largest mixture tried (BIC picks); gmm_components: use
+    exactly this many instead (the bootstrap refits with the full-data count).
+    fixed_tol: a component whose sample range is <= fixed_tol (in its own unit) is fixed.
+    min_scale: smallest kernel width in any active component (same unit as the component),
+    so that a prefix of the data with a repeated value still gives a proper density.
     """
 
     method: Literal["kde", "gmm"] = "kde"
     bandwidth: str | float = "scott"
     gmm_max_components: int = 6
+    gmm_components: int | None = None
     seed: int = 0
     fixed_tol: float = 0.0
     min_scale: float = 1e-9
@@ -74,6 +76,8 @@ class ProfileSettings:
             raise ValueError(f"ProfileSettings.bandwidth must be > 0, got {self.bandwidth!r}")
         if self.gmm_max_components < 1:
             raise ValueError("ProfileSettings.gmm_max_components must be >= 1")
+        if self.gmm_components is not None and self.gmm_components < 1:
+            raise ValueError("ProfileSettings.gmm_components must be >= 1")
         if not (self.fixed_tol >= 0 and self.min_scale > 0):
             raise ValueError("ProfileSettings.fixed_tol must be >= 0 and min_scale > 0")
 
@@ -301,7 +305,11 @@ def _fit_gmm(
     centre, spread = xa.mean(axis=0), np.maximum(xa.std(axis=0), settings.min_scale)
     z = (xa - centre) / spread
     best, best_bic = None, math.inf
-    for k in range(1, min(settings.gmm_max_components, max(1, n // 5)) + 1):
+    if settings.gmm_components is not None:
+        candidates = [settings.gmm_components]
+    else:
+        candidates = list(range(1, min(settings.gmm_max_components, max(1, n // 5)) + 1))
+    for k in candidates:
         gmm = GaussianMixture(
             n_components=k, covariance_type="diag", random_state=settings.seed, reg_covar=1e-6
         ).fit(z)

@@ -140,6 +140,18 @@ def _plot_cells(a: Assessment, path: Path) -> None:
             )
         )
     ax.scatter(a.samples[:, i], a.samples[:, j], s=4, color="k", label="mission starts")
+    if a.cells.kind == "radius":
+        # Cells can be too small to see: mark each cell's centre in its verdict's colour too.
+        colours = [STATUS_COLOURS[r.status] for r in a.run.results]
+        ax.scatter(
+            a.cells.centres[:, i],
+            a.cells.centres[:, j],
+            s=14,
+            c=colours,
+            marker="s",
+            alpha=0.8,
+            zorder=3,
+        )
     for status, colour in STATUS_COLOURS.items():
         ax.add_patch(Rectangle((0, 0), 0, 0, facecolor=colour, alpha=0.5, label=status))
     ax.autoscale_view()

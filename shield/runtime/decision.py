@@ -101,6 +101,13 @@ class Shield:
             search="never",
             stop_when_unproven=True,
         )
+        from shield.runtime.fast_reach import FastReachSettings
+
+        self.fast_settings = FastReachSettings(
+            substeps=settings.substeps,
+            max_generators=settings.max_generators,
+            mode=settings.mode,
+        )
         self._seq = 0
         self._recent_sent: deque[np.ndarray] = deque(maxlen=3)
 
@@ -166,6 +173,52 @@ class Shield:
         if np.all(new_lo >= guess_lo) and np.all(new_hi <= guess_hi):
             return new_lo, new_hi
         return None
+
+    def check_candidates(
+        self, lo: np.ndarray, hi: np.ndarray, proposal: np.ndarray | None
+    ) -> tuple[_Check | None, list[tuple[str, np.ndarray, _Check]]]:
+        """Verify the proposal (if any) and every fallback in ONE fast_reach batch.
+
+        Returns (the proposal's check or None, [(fallback name, command, check), ...]) in
+        configuration order; rows that stop early carry the boxes up to their last step.
+        """
+        from shield.runtime.fast_reach import fast_reach
+
+        commands = [np.asarray(f.command, dtype=float) for f in self.settings.fallbacks]
+        names = [f.name for f in self.settings.fallbacks]
+        if proposal is not None:
+            commands.insert(0, np.asarray(proposal, dtype=float))
+        rows = len(commands)
+        use_network = np.zeros(rows, dtype=bool)
+        use_network[0] = proposal is not None
+        try:
+            result = fast_reach(
+                self.dynamics,
+                self.network,
+                np.tile(lo, (rows, 1)),
+                np.tile(hi, (rows, 1)),
+                np.vstack(commands),
+                use_network,
+                self.settings.horizon_steps,
+                self.settings.control_period_s,
+                self.settings.noise_array,
+                self.collision.hook.check_batch,
+                self.fast_settings,
+            )
+        except (ArithmeticError, ValueError) as err:  # a failed enclosure proves nothing
+            failed = _Check(False, f"verification failed: {err}", _NO_BOXES, _NO_BOXES)
+            checks = [failed] * rows
+        else:
+            checks = []
+            for b in range(rows):
+                k = int(result.steps_done[b])
+                verified = bool(result.verified[b])
+                reason = "verified" if verified else result.reasons[b]
+                checks.append(
+                    _Check(verified, reason, result.period_lower[b, :k], result.period_upper[b, :k])
+                )
+        first = checks.pop(0) if proposal is not None else None
+        return first, list(zip(names, commands[rows - len(names) :], checks, strict=True))
 
     def check(
         self, lo: np.ndarray, hi: np.ndarray, command: np.ndarray, held: str | None = None
@@ -265,6 +318,8 @@ class Shield:
                 "",
                 _UNVERIFIED,
             )
+        if proposal_problem is None and self.settings.engine == "affine":
+            return self._decide_batched(inp, started, lo, hi)
         if proposal_problem is None:
             proposal = np.asarray(inp.proposal.as_tuple(), dtype=float)  # type: ignore[union-attr]
             outcome = self.check(lo, hi, proposal)
@@ -288,6 +343,28 @@ class Shield:
             outcome = self.check(lo, hi, command, held=fallback.name)
             if outcome.verified:
                 return self._finish(inp, started, verdict, reason, command, fallback.name, outcome)
+        reason = f"{reason}; no fallback verified: neutral (alarm)"
+        return self._finish(
+            inp, started, verdict, reason, NEUTRAL, "neutral_unverified", _UNVERIFIED
+        )
+
+    def _decide_batched(
+        self,
+        inp: DecisionInput,
+        started: float,
+        lo: np.ndarray,
+        hi: np.ndarray,
+    ) -> ShieldDecision:
+        """Steps 2-3 of the module docstring with every candidate in one batch."""
+        proposal = np.asarray(inp.proposal.as_tuple(), dtype=float)  # type: ignore[union-attr]
+        outcome, fallbacks = self.check_candidates(lo, hi, proposal)
+        assert outcome is not None
+        if outcome.verified:
+            return self._finish(inp, started, "approve", "proposal verified", proposal, "", outcome)
+        verdict, reason = "veto", f"proposal not proven safe ({outcome.reason})"
+        for name, command, check in fallbacks:
+            if check.verified:
+                return self._finish(inp, started, verdict, reason, command, name, check)
         reason = f"{reason}; no fallback verified: neutral (alarm)"
         return self._finish(
             inp, started, verdict, reason, NEUTRAL, "neutral_unverified", _UNVERIFIED

@@ -34,6 +34,8 @@ class ShieldSettings:
     bernstein_order: int = 3
     mode: str = "optimized"
     substeps: int = 1
+    engine: str = "affine"
+    max_generators: int = 24
     observation_noise: tuple[float, ...] = (0.03,) * N_STATES
     age_margin: tuple[float, ...] = (0.3, 0.3, 0.3, 0.3, 0.5, 0.5, 0.5, 1.5)
     fallbacks: tuple[FallbackCandidate, ...] = (FallbackCandidate("neutral", (0.0, 0.0, 0.0, 0.0)),)
@@ -58,6 +60,9 @@ def load_shield_settings(path: str | Path | None = None) -> ShieldSettings:
             "c", N_COMMANDS, lo=-1.0, hi=1.0
         )
         fallbacks.append(FallbackCandidate(entry["name"], command))  # type: ignore[arg-type]
+    substeps = cfg.integer("verification.substeps", 1, 64)
+    if substeps & (substeps - 1):
+        raise cfg.error("verification.substeps", f"{substeps} is not a power of two (1, 2, 4, ..)")
     return ShieldSettings(
         control_period_s=cfg.number("timing.control_period_s", 0.0, 10.0, lo_open=True),
         horizon_steps=cfg.integer("timing.horizon_steps", 1, 200),
@@ -67,7 +72,9 @@ def load_shield_settings(path: str | Path | None = None) -> ShieldSettings:
         taylor_order=cfg.integer("verification.taylor_order", 1, 6),
         bernstein_order=cfg.integer("verification.bernstein_order", 1, 10),
         mode=cfg.choice("verification.mode", ("optimized", "polar")),
-        substeps=cfg.integer("verification.substeps", 1, 64),
+        substeps=substeps,
+        engine=cfg.choice("verification.engine", ("affine", "taylor")),
+        max_generators=cfg.integer("verification.max_generators", 1, 256),
         observation_noise=cfg.numbers("verification.observation_noise", N_STATES, 0.0, 10.0),
         age_margin=cfg.numbers("verification.age_margin", N_STATES, 0.0, 100.0),
         fallbacks=tuple(fallbacks),

@@ -32,6 +32,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="what drives the simulated runs: a noisy approach controller or the shipped policy",
     )
     parser.add_argument(
+        "--model-mismatch",
+        type=float,
+        default=0.0,
+        metavar="F",
+        help="simulate the truth with thrust -F, damping +F, mass +F/2 (0 <= F < 1)",
+    )
+    parser.add_argument(
+        "--process-model",
+        choices=("constant_velocity", "vehicle_model"),
+        default=None,
+        help="override configs/perception.toml [filter] process_model",
+    )
+    parser.add_argument(
         "--calibrate",
         type=int,
         default=0,
@@ -41,6 +54,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if not 0.0 <= args.model_mismatch < 1.0:
+        print(
+            f"perception-eval: --model-mismatch must be in [0, 1), got {args.model_mismatch}",
+            file=sys.stderr,
+        )
+        return 2
     if args.frames < 1 or args.seed < 0 or args.calibrate < 0:
         print(
             f"perception-eval: --frames must be >= 1 (got {args.frames}), --seed >= 0 "
@@ -66,6 +85,11 @@ def run(args: argparse.Namespace) -> int:
             args.perception_config, camera=load_camera(args.camera_config), marker=marker
         )
         effects = load_effects(args.camera_config)
+        if args.process_model:
+            settings = dataclasses.replace(
+                settings,
+                filter=dataclasses.replace(settings.filter, process_model=args.process_model),
+            )
     except ConfigError as error:
         print(f"perception-eval: {error}", file=sys.stderr)
         return 2
@@ -75,7 +99,12 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         report = evaluate(
-            settings, effects, args.frames, args.seed, controller=args.controller
+            settings,
+            effects,
+            args.frames,
+            args.seed,
+            controller=args.controller,
+            mismatch=args.model_mismatch,
         ).as_json()
     except (FileNotFoundError, ValueError) as error:
         print(f"perception-eval: {error}", file=sys.stderr)

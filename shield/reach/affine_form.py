@@ -1,0 +1,265 @@
+"""Lean affine forms (first-order models) for the shield's fast reach (shield/runtime/fast_reach.py).
+
+An `Affine` holds, for a batch of B rows, ONE scalar quantity
+
+    value = c + g . eps + [-r, r],     eps in [-1, 1]^G shared by every Affine of a row,
+
+with c (B,), g (B, G), r (B,) >= 0. It is a degree-1 Taylor model whose variables are all
+"symbols", kept in plain arrays so that one operation costs a handful of numpy calls: the
+BlueROV2 right-hand side (shield.plant.dynamics.state_derivative, the ONE definition of the
+dynamics) runs on it through `AFFINE_OPS`, about 10x faster than on general Taylor models.
+
+Nonlinear operations linearise at the centre and bound the rest into r:
+- product: a b = ca cb + ca Lb + cb La + (La + ra)(Lb + rb) - La Lb ... , the non-affine
+  part bounded by (|La| + ra)(|Lb| + rb) + ra |cb| + rb |ca| (|La| = sum |g_a|);
+- sin, cos: f(m + d) = f(m) + f'(m) d + R, |R| <= rho^2 / 2 (|f''| <= 1), rho the radius;
+- signed_square x|x|: f' = 2|x| is 2-Lipschitz, so |R| <= rho^2; without a sign change
+  R = +-d^2 in [0, rho^2] exactly (half of it moves into the centre);
+- abs: the min-range linearisation |x| in alpha x + [0, M] over [m - rho, m + rho].
+`Dual` carries (value, time derivative) pairs of Affines: evaluating the right-hand side on
+Dual(x, f(x)) gives f(x) and its time derivative J(x) f(x) = x'' (forward-mode differentiation
+through the same ops), which the integrator needs for its second-order term.
+
+Rounding: every computed coefficient's error goes into r through shield.reach.rounding
+(single_op_error / accumulated_error for coefficients, up / mul_up / sum_up for radii,
+libm_enclosure for sin and cos values).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from shield.reach import rounding
+
+__all__ = ["AFFINE_OPS", "DUAL_OPS", "Affine", "Dual"]
+
+
+def _libm_error(values: np.ndarray) -> np.ndarray:
+    """Upper bound of |true - computed| for a libm value (see rounding.libm_enclosure)."""
+    lo, hi = rounding.libm_enclosure(values)
+    return np.maximum(rounding.up(hi - values), rounding.up(values - lo))
+
+
+class Affine:
+    """c (B,) + g (B, G) . eps + [-r, r] (see the module docstring). Treat as immutable."""
+
+    __slots__ = ("c", "g", "r")
+
+    def __init__(self, c: np.ndarray, g: np.ndarray, r: np.ndarray) -> None:
+        self.c, self.g, self.r = c, g, r
+
+    # -- construction and bounds -----------------------------------------------------------
+    @classmethod
+    def constant(cls, values: np.ndarray, n_generators: int) -> Affine:
+        """Exact constants (B,) with no generators in use."""
+        values = np.asarray(values, dtype=np.float64)
+        return cls(values.copy(), np.zeros(values.shape + (n_generators,)), np.zeros(values.shape))
+
+    def radius(self) -> np.ndarray:
+        """Upper bound of |value - c| (B,)."""
+        return rounding.add_up(rounding.abs_sum_up(self.g), self.r)
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Sound (lo, hi), each (B,)."""
+        rho = self.radius()
+        return rounding.add_down(self.c, -rho), rounding.add_up(self.c, rho)
+
+    def _with_error(self, c: np.ndarray, g: np.ndarray, r: np.ndarray) -> Affine:
+        """New form whose coefficients each came from ONE rounded operation."""
+        error = rounding.single_op_error(np.abs(c) + np.abs(g).sum(axis=-1), g.shape[-1] + 1)
+        return Affine(c, g, rounding.add_up(r, error))
+
+    # -- arithmetic ------------------------------------------------------------------------
+    def __add__(self, other: Any) -> Affine:
+        if isinstance(other, Affine):
+            return self._with_error(
+                self.c + other.c, self.g + other.g, rounding.add_up(self.r, other.r)
+            )
+        if isinstance(other, Dual):
+            return NotImplemented
+        return self._with_error(self.c + other, self.g, self.r)
+
+    __radd__ = __add__
+
+    def __neg__(self) -> Affine:
+        return Affine(-self.c, -self.g, self.r)
+
+    def __sub__(self, other: Any) -> Affine:
+        if isinstance(other, Dual):
+            return NotImplemented
+        return self + (-other)
+
+    def __rsub__(self, other: Any) -> Affine:
+        return (-self) + other
+
+    def __mul__(self, other: Any) -> Affine:
+        if isinstance(other, Affine):
+            return multiply(self, other)
+        if isinstance(other, Dual):
+            return NotImplemented
+        k = np.asarray(other, dtype=np.float64)
+        kg = self.g * (k[..., None] if k.ndim else k)
+        return self._with_error(self.c * k, kg, rounding.mul_up(np.abs(k), self.r))
+
+    __rmul__ = __mul__
+
+
+def multiply(a: Affine, b: Affine) -> Affine:
+    """a * b (see the module docstring for the bound of the non-affine part)."""
+    la, lb = rounding.abs_sum_up(a.g), rounding.abs_sum_up(b.g)
+    abs_ca, abs_cb = np.abs(a.c), np.abs(b.c)
+    c = a.c * b.c
+    g = a.c[:, None] * b.g + b.c[:, None] * a.g
+    # coefficient errors: g_i = ca gb_i + cb ga_i (two products, one sum); c one product
+    error = rounding.accumulated_error(
+        abs_ca * lb + abs_cb * la + np.abs(c), 2, g.shape[-1] + 1
+    )
+    nonlinear = rounding.sum_up(
+        rounding.mul_up(rounding.add_up(la, a.r), rounding.add_up(lb, b.r)),
+        rounding.mul_up(a.r, abs_cb),
+        rounding.mul_up(b.r, abs_ca),
+    )
+    return Affine(c, g, rounding.add_up(nonlinear, error))
+
+
+def _linearised(
+    a: Affine, value: np.ndarray, slope: np.ndarray, value_err: np.ndarray, slope_err, rest
+) -> Affine:
+    """value + slope (x - m) + [-rest, rest] for x = a, with the errors of value and slope."""
+    rho = a.radius()
+    g = slope[:, None] * a.g
+    error = rounding.single_op_error(np.abs(value) + np.abs(g).sum(axis=-1), g.shape[-1] + 1)
+    r = rounding.sum_up(
+        rounding.mul_up(np.abs(slope), a.r),
+        rest,
+        value_err,
+        rounding.mul_up(slope_err, rho),
+        error,
+    )
+    return Affine(np.asarray(value, dtype=np.float64), g, r)
+
+
+def sin(a: Affine) -> Affine:
+    """sin(a): sin m + cos m (x - m) + R, |R| <= rho^2 / 2."""
+    rho = a.radius()
+    s, c = np.sin(a.c), np.cos(a.c)
+    rest = rounding.mul_up(0.5, rounding.mul_up(rho, rho))
+    return _linearised(a, s, c, _libm_error(s), _libm_error(c), np.minimum(rest, 2.0))
+
+
+def cos(a: Affine) -> Affine:
+    """cos(a): cos m - sin m (x - m) + R, |R| <= rho^2 / 2."""
+    rho = a.radius()
+    s, c = np.sin(a.c), np.cos(a.c)
+    rest = rounding.mul_up(0.5, rounding.mul_up(rho, rho))
+    return _linearised(a, c, -s, _libm_error(c), _libm_error(s), np.minimum(rest, 2.0))
+
+
+def signed_square(a: Affine) -> Affine:
+    """a |a|: m|m| + 2|m| (x - m) + R; R in [0, rho^2] (sign kept: x^2) or |R| <= rho^2."""
+    m = a.c
+    rho = a.radius()
+    rho2 = rounding.mul_up(rho, rho)
+    same_sign = np.abs(m) >= rho
+    sign = np.sign(m)
+    # same sign: R = sign d^2, d^2 in [0, rho^2] -> centre + sign rho^2/2, radius rho^2/2
+    half = rounding.mul_up(0.5, rho2)
+    value = m * np.abs(m) + np.where(same_sign, sign * half, 0.0)
+    # value: one product and (same sign) one sum, each rounded once
+    value_err = rounding.single_op_error(np.abs(m * m) + half, 2)
+    rest = np.where(same_sign, half, rho2)
+    slope = 2.0 * np.abs(m)  # exact (times two)
+    return _linearised(a, value, slope, value_err, 0.0, rest)
+
+
+def absolute(a: Affine) -> Affine:
+    """|a|: +-a without a sign change, else alpha a + [0, M] (min-range linearisation)."""
+    m = a.c
+    rho = a.radius()
+    lo, hi = rounding.add_down(m, -rho), rounding.add_up(m, rho)
+    positive, negative = lo >= 0.0, hi <= 0.0
+    straddles = ~(positive | negative)
+    safe_rho = np.where(straddles, rho, 1.0)
+    alpha = np.where(straddles, np.clip(m / safe_rho, -1.0, 1.0), np.where(positive, 1.0, -1.0))
+    # |x| - alpha x is convex on [lo, hi], 0 at x = 0, largest at an end point
+    top = np.maximum(
+        rounding.mul_up(-lo, rounding.add_up(1.0, alpha)),
+        rounding.mul_up(hi, rounding.sub_up(1.0, alpha)),
+    )
+    top = np.where(straddles, top, 0.0)
+    half = rounding.mul_up(0.5, top)
+    value = alpha * m + half
+    value_err = rounding.single_op_error(np.abs(alpha * m) + half, 2)
+    return _linearised(a, value, alpha, value_err, 0.0, np.where(straddles, half, 0.0))
+
+
+class _Ops:
+    """ops namespace (TM_OPS-like) for the plant's state_derivative."""
+
+    def __init__(self, **functions: Any) -> None:
+        self.__dict__.update(functions)
+
+
+AFFINE_OPS = _Ops(sin=sin, cos=cos, signed_square=signed_square, abs=absolute)
+
+
+class Dual:
+    """(value, derivative) with derivative None meaning exactly zero (a held control)."""
+
+    __slots__ = ("v", "d")
+
+    def __init__(self, v: Affine, d: Affine | None) -> None:
+        self.v, self.d = v, d
+
+    @staticmethod
+    def _lift(x: Any) -> Dual:
+        return x if isinstance(x, Dual) else Dual(x, None)
+
+    def __add__(self, other: Any) -> Dual:
+        o = self._lift(other) if isinstance(other, (Dual, Affine)) else None
+        if o is None:
+            return Dual(self.v + other, self.d)
+        d = self.d if o.d is None else (o.d if self.d is None else self.d + o.d)
+        return Dual(self.v + o.v, d)
+
+    __radd__ = __add__
+
+    def __neg__(self) -> Dual:
+        return Dual(-self.v, None if self.d is None else -self.d)
+
+    def __sub__(self, other: Any) -> Dual:
+        return self + (-other)
+
+    def __rsub__(self, other: Any) -> Dual:
+        return (-self) + other
+
+    def __mul__(self, other: Any) -> Dual:
+        if not isinstance(other, (Dual, Affine)):
+            return Dual(self.v * other, None if self.d is None else self.d * other)
+        o = self._lift(other)
+        terms = []
+        if self.d is not None:
+            terms.append(self.d * o.v)
+        if o.d is not None:
+            terms.append(self.v * o.d)
+        d = None if not terms else (terms[0] if len(terms) == 1 else terms[0] + terms[1])
+        return Dual(self.v * o.v, d)
+
+    __rmul__ = __mul__
+
+
+def _dual_sin(a: Dual) -> Dual:
+    return Dual(sin(a.v), None if a.d is None else cos(a.v) * a.d)
+
+
+def _dual_cos(a: Dual) -> Dual:
+    return Dual(cos(a.v), None if a.d is None else -(sin(a.v) * a.d))
+
+
+def _dual_signed_square(a: Dual) -> Dual:
+    return Dual(signed_square(a.v), None if a.d is None else (absolute(a.v) * a.d) * 2.0)
+
+
+DUAL_OPS = _Ops(sin=_dual_sin, cos=_dual_cos, signed_square=_dual_signed_square)
