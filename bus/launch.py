@@ -145,6 +145,10 @@ class Supervisor:
     def start(self, stop_requested: object = None) -> None:
         """Start every node in order (honouring start delays; `stop_requested()` aborts)."""
         env = dict(os.environ)
+        # Nodes do small matrix products on a latency budget: a BLAS thread pool only slows
+        # them down (5-10x measured here), and the nodes share the cores with each other.
+        for variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            env.setdefault(variable, "1")
         if self.bus is not None:
             env["ROVSHIELD_BUS_CONFIG"] = str(self.bus)
         for spec in self.launch.nodes:

@@ -49,6 +49,7 @@ class FastReachSettings:
     validation_tries: int = 4
     mode: str = "optimized"
     symbolic: bool = True
+    scheme: str = "time_generator"
 
     def __post_init__(self) -> None:
         if self.substeps < 1 or self.substeps & (self.substeps - 1):
@@ -217,6 +218,69 @@ def _step(rhs: Rhs, c, g, r, u: list[Affine], h: float, tries: int):
     return end, np.stack(box_lo, axis=1), np.stack(box_hi, axis=1), ok
 
 
+def _time_step(rhs: Rhs, c, g, r, u: list[Affine], h: float, tries: int, guess=None):
+    """One step of length h, first order with a time generator (see the module docstring).
+
+    guess: (lo, hi) (B, n) starting box for F (e.g. the previous step's), or None.
+    Returns (end c, g, r), whole-step box (lo, hi), ok (B,), the validated F (lo, hi).
+    """
+    n_gen = max([g.shape[-1]] + [f.g.shape[-1] for f in u]) + 1  # + the time generator
+    sigma = n_gen - 1
+    g = _pad(g, n_gen)
+    u = [Affine(f.c, _pad(f.g, n_gen), f.r) for f in u]
+    x = _split(c, g, r)
+    if guess is None:
+        f0 = [_as_affine(v, x[0]) for v in rhs(x, u, AFFINE_OPS)]
+        f_lo, f_hi = (np.stack(b, axis=1) for b in zip(*(f.bounds() for f in f0), strict=True))
+    else:
+        f_lo, f_hi = guess
+    slack = 0.1 * (f_hi - f_lo) + 1e-9 * (1.0 + np.abs(f_lo) + np.abs(f_hi))
+    f_lo, f_hi = f_lo - slack, f_hi + slack
+    ok = np.zeros(c.shape[0], dtype=bool)
+    half_h = 0.5 * h  # exact
+    for _ in range(tries):
+        # x(t) - x0 in t F, t = (h/2)(1 + sigma): (h/2) F_mid (1 + sigma) + t [-F_rad, F_rad]
+        f_mid = 0.5 * (f_lo + f_hi)
+        f_rad = np.maximum(rounding.sub_up(f_hi, f_mid), rounding.sub_up(f_mid, f_lo))
+        shift = half_h * f_mid  # one rounding: |shift - (h/2) F_mid| <= U |shift|
+        # |d(t) - shift (1 + sigma)| <= h F_rad + 2 |shift - (h/2) F_mid|
+        spread = rounding.add_up(
+            rounding.mul_up(h, f_rad), rounding.mul_up(2.0, rounding.single_op_error(np.abs(shift), 1))
+        )
+        P = []
+        for i in range(len(x)):
+            gi = x[i].g.copy()
+            gi[:, sigma] = shift[:, i]
+            ci = x[i].c + shift[:, i]
+            error = rounding.single_op_error(np.abs(ci), 1)
+            P.append(Affine(ci, gi, rounding.sum_up(x[i].r, spread[:, i], error)))
+        fP = [_as_affine(v, P[0]) for v in rhs(P, u, AFFINE_OPS)]
+        lo, hi = (np.stack(b, axis=1) for b in zip(*(f.bounds() for f in fP), strict=True))
+        inside = np.all((lo >= f_lo) & (hi <= f_hi), axis=1)
+        finite = np.all(np.isfinite(lo) & np.isfinite(hi), axis=1)
+        ok = inside & finite
+        if np.all(inside | ~finite):
+            break
+        grow = ~inside[:, None]
+        new_lo, new_hi = np.minimum(lo, f_lo), np.maximum(hi, f_hi)
+        slack = 0.1 * (new_hi - new_lo) + 1e-9 * (1.0 + np.abs(new_lo) + np.abs(new_hi))
+        f_lo = np.where(grow, new_lo - slack, f_lo)
+        f_hi = np.where(grow, new_hi + slack, f_hi)
+    # x(h) = x0 + int_0^h f(x(t)) dt, f(x(t)) in a(eps) + b sigma(t) + [-rho, rho]:
+    # int_0^h sigma(t) dt = 0, so x(h) in x0 + h (a(eps) + [-rho, rho])
+    ends, box_lo, box_hi = [], [], []
+    for i in range(len(x)):
+        fi = fP[i]
+        gi = fi.g.copy()
+        gi[:, sigma] = 0.0
+        ends.append(x[i] + Affine(fi.c, gi, fi.r) * h)
+        p_lo, p_hi = P[i].bounds()
+        box_lo.append(p_lo)
+        box_hi.append(p_hi)
+    end = _join(ends, n_gen)
+    return end, np.stack(box_lo, axis=1), np.stack(box_hi, axis=1), ok, (lo, hi)
+
+
 # ---------------------------------------------------------------------- the network
 
 
@@ -309,6 +373,7 @@ def fast_reach(
     done = np.zeros(batch, dtype=int)
     period_lo, period_hi = [], []
     rows = np.arange(batch)  # the rows still in the computation (alive ones)
+    guess = None  # the last validated derivative box per row (warm start)
     for step in range(1, steps + 1):
         held_now = [Affine(k.c[rows], k.g[rows], k.r[rows]) for k in held]
         networked = use_network[rows]
@@ -329,9 +394,14 @@ def fast_reach(
         ok_all = np.ones(rows.size, dtype=bool)
         with np.errstate(all="ignore"):  # a row that overflows is unproven, not an error
             for _ in range(settings.substeps):
-                (c, g, r), b_lo, b_hi, ok = _step(
-                    dynamics.rhs, c, g, r, controls, h, settings.validation_tries
-                )
+                if settings.scheme == "time_generator":
+                    (c, g, r), b_lo, b_hi, ok, guess = _time_step(
+                        dynamics.rhs, c, g, r, controls, h, settings.validation_tries, guess
+                    )
+                else:
+                    (c, g, r), b_lo, b_hi, ok = _step(
+                        dynamics.rhs, c, g, r, controls, h, settings.validation_tries
+                    )
                 step_lo, step_hi = np.minimum(step_lo, b_lo), np.maximum(step_hi, b_hi)
                 ok_all &= ok
                 c, g, r = _compact_and_symbolize(c, g, r, settings.max_generators)
@@ -357,6 +427,8 @@ def fast_reach(
         if not np.all(keep):  # drop the unproven rows: they cost work and prove nothing
             rows = rows[keep]
             c, g, r = c[keep], g[keep], r[keep]
+            if guess is not None:
+                guess = (guess[0][keep], guess[1][keep])
     return FastReachResult(
         verified=alive.copy(),
         reasons=tuple(reasons),
