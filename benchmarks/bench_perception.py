@@ -58,6 +58,14 @@ def measure() -> dict:
             result = perception.process(image, 0.1 * k)
         process_times.append((time.perf_counter() - start) / FRAMES)
         del result
+    model_times = []
+    command = np.array([0.3, 0.0, 0.0, 0.0])
+    for _ in range(REPEATS):
+        perception = Perception(settings)
+        start = time.perf_counter()
+        for k, image in enumerate(images):
+            perception.process(image, 0.1 * k, command)
+        model_times.append((time.perf_counter() - start) / FRAMES)
     perception = Perception(settings)
     detected = sum(
         perception.process(image, 0.1 * k).measurement is not None for k, image in enumerate(images)
@@ -72,6 +80,10 @@ def measure() -> dict:
         "process_ms_max": 1e3 * max(process_times),
         "fps": 1.0 / per_frame,
         "render_ms_median": 1e3 * statistics.median(render_times),
+        "model_ms_median": 1e3 * statistics.median(model_times),
+        "model_ms_min": 1e3 * min(model_times),
+        "model_ms_max": 1e3 * max(model_times),
+        "process_model": settings.filter.process_model,
         "marker": f"{settings.marker.kind} {settings.marker.size_m} m",
     }
 
@@ -94,9 +106,14 @@ def _section(figures: dict) -> str:
             "",
             "| step | median ms/frame | min | max | frames/s |",
             "|---|---|---|---|---|",
-            f"| validate + detect + pose + filter + interval | {figures['process_ms_median']:.2f} "
+            "| validate + detect + pose + filter + interval (command unknown: constant velocity) "
+            f"| {figures['process_ms_median']:.2f} "
             f"| {figures['process_ms_min']:.2f} | {figures['process_ms_max']:.2f} "
             f"| {figures['fps']:.0f} |",
+            f"| the same with the applied command known ({figures['process_model']}: "
+            f"EKF through the plant model) | {figures['model_ms_median']:.2f} "
+            f"| {figures['model_ms_min']:.2f} | {figures['model_ms_max']:.2f} "
+            f"| {1e3 / figures['model_ms_median']:.0f} |",
             f"| synthetic camera render (for reference) | {figures['render_ms_median']:.2f} "
             f"| | | {1e3 / figures['render_ms_median']:.0f} |",
             "",

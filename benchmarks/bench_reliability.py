@@ -86,26 +86,38 @@ def _time_table(n: int, steps: int) -> tuple[list[str], dict]:
     return lines, out
 
 
+def _single_thread(threadpool_limits, n: int, steps: int) -> list[str]:
+    with threadpool_limits(1):
+        return _time_table(n, steps)[0]
+
+
 def _plot_widths(widths: dict, path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+    fig, (ax, ratio) = plt.subplots(1, 2, figsize=(10, 3.5))
     for mode, (w, _) in widths.items():
         ax.plot(np.arange(w.size), w, label="POLAR" if mode == "polar" else "3-case (ours)")
     ax.set_yscale("log")
     ax.set_xlabel("control step")
     ax.set_ylabel("median over intervals of mean box width")
     ax.legend()
+    polar, ours = widths["polar"][0], widths["optimized"][0]
+    ratio.plot(np.arange(polar.size), polar / ours, color="k")
+    ratio.axhline(1.0, color="grey", lw=0.5)
+    ratio.set_xlabel("control step")
+    ratio.set_ylabel("width ratio POLAR / 3-case")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
 def _cells_per_second(n_cells: int, steps: int, use_ray: bool) -> list[str]:
-    from shield.reliability.docking import docking_system
+    from threadpoolctl import threadpool_limits
+
+    from shield.reliability.docking import docking_system, load_reliability_config
     from shield.reliability.executor import ExecutorSettings, run_cells
     from shield.reliability.verdicts import VerifyCells
 
@@ -129,17 +141,37 @@ def _cells_per_second(n_cells: int, steps: int, use_ray: bool) -> list[str]:
             runs.append(
                 ("Ray, 2 local workers", ExecutorSettings(kind="ray", chunk_size=8, progress=False))
             )
+        full = VerifyCells(docking_system().verifier)
+        t = time.perf_counter()
+        with threadpool_limits(1):
+            run_cells(
+                full,
+                lo[:16],
+                hi[:16],
+                ExecutorSettings(kind="serial", chunk_size=8, progress=False),
+            )
+        full_seconds = time.perf_counter() - t
+        horizon = f"1 core, configured {load_reliability_config().steps}-step horizon"
         for name, settings in runs:
             if settings.kind == "ray":
                 import ray
 
                 ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
             t = time.perf_counter()
-            run_cells(fn, lo, hi, settings)
+            # One BLAS thread in this process too, so that "1 core" means one core.
+            with threadpool_limits(1):
+                run_cells(fn, lo, hi, settings)
             seconds = time.perf_counter() - t
             if settings.kind == "ray":
                 ray.shutdown()
             rows.append((name, n_cells / seconds, seconds))
+        rows.append(
+            (
+                f"{horizon} (stops at the first unproven step; 16 cells)",
+                16 / full_seconds,
+                full_seconds,
+            )
+        )
     lines = [
         f"### Cells verified per second ({n_cells} cells, {steps} steps, chunks of 8)",
         "",
@@ -222,8 +254,11 @@ def main() -> int:
         "",
     ]
     lines += _pipeline()
+    from threadpoolctl import threadpool_limits
+
     for name, part in (
-        ("time table", lambda: _time_table(n_intervals, steps)[0]),
+        # One core, as in the paper's table: one process, one BLAS thread.
+        ("time table", lambda: _single_thread(threadpool_limits, n_intervals, steps)),
         ("cells/s", lambda: _cells_per_second(n_cells, steps, use_ray)),
     ):
         try:

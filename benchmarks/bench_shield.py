@@ -36,7 +36,12 @@ def _inputs(count: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     actor, params, profile = load_actor(), load_vehicle(), load_profile()
     rng = np.random.default_rng(seed)
     runs = simulate(profile.sample(rng, 64), actor.act, 150, params, record=True)
-    states = runs.states.reshape(-1, 8)
+    # only states of runs still under way: after docking or a collision the vehicle is frozen
+    # (no decision is taken there)
+    end = np.where(runs.docked_step >= 0, runs.docked_step, 151)
+    end = np.minimum(end, np.where(runs.collision_step >= 0, runs.collision_step, 151))
+    under_way = np.arange(runs.states.shape[1])[None, :] < end[:, None]
+    states = runs.states[under_way]
     states = states[np.all(np.isfinite(states), axis=1)]
     chosen = states[rng.choice(len(states), size=count, replace=len(states) < count)]
     return chosen, actor.act(chosen)
@@ -64,22 +69,17 @@ def _collides_within(shield, lo, hi, proposal, rng) -> bool:
     return bool(result.collided.any())
 
 
-def main(argv: list[str] | None = None) -> int:
-    import torch
+def _option(argv: list[str], name: str, default: str) -> str:
+    return argv[argv.index(name) + 1] if name in argv else default
 
+
+def _run(settings, states, proposals) -> dict:
+    """Decide every (state, proposal); wall and CPU ms, verdict counts, the vetoes."""
     from bus.messages import Command, StateEstimate
     from shield.runtime.decision import DecisionInput, Shield
-    from shield.runtime.settings import load_shield_settings
 
-    argv = sys.argv[1:] if argv is None else argv
-    count = int(argv[argv.index("--decisions") + 1]) if "--decisions" in argv else 1000
-    torch.set_num_threads(1)
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
-    settings = load_shield_settings()
     shield = Shield(settings)
-    states, proposals = _inputs(count, seed=7)
-    times, verdicts, vetoes = [], [], []
+    wall, cpu, verdicts, vetoes, alarms = [], [], [], [], 0
     for state, proposal in zip(states, proposals, strict=True):
         now = time.monotonic()
         estimate = StateEstimate(
@@ -93,33 +93,90 @@ def main(argv: list[str] | None = None) -> int:
             age_s=0.0,
         )
         command = Command.from_values(proposal, stamp=now, seq=0, source="policy")
+        started = time.process_time()
         decision = shield.decide(DecisionInput(estimate, command, now))
-        times.append(decision.compute_ms)
+        cpu.append((time.process_time() - started) * 1e3)
+        wall.append(decision.compute_ms)
         verdicts.append(decision.verdict)
-        if decision.verdict == "veto":
+        alarms += decision.fallback == "neutral_unverified"
+        if decision.verdict == "veto" or "deadline" in decision.reason:
             vetoes.append((state - HALF_WIDTHS, state + HALF_WIDTHS, proposal))
+    return {"shield": shield, "wall": np.asarray(wall), "cpu": np.asarray(cpu),
+            "verdicts": verdicts, "vetoes": vetoes, "alarms": alarms}  # fmt: skip
+
+
+def _row(engine: str, run: dict, false_vetoes: str) -> str:
+    w, c = run["wall"], run["cpu"]
+    counts = {v: run["verdicts"].count(v) for v in ("approve", "veto", "fail_closed")}
+    return (
+        f"| {engine} | {len(w)} | {np.percentile(w, 50):.1f} | {np.percentile(w, 99):.1f} | "
+        f"{w.max():.1f} | {np.percentile(c, 50):.1f} | {np.percentile(c, 99):.1f} | "
+        f"{c.max():.1f} | "
+        f"{counts['approve']} | {counts['veto']} | {counts['fail_closed']} | {run['alarms']} | "
+        f"{false_vetoes} |"
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    import dataclasses
+
+    import torch
+
+    from shield.runtime.settings import load_shield_settings
+
+    argv = sys.argv[1:] if argv is None else argv
+    count = int(_option(argv, "--decisions", "1000"))
+    baseline = int(_option(argv, "--baseline-decisions", "0"))
+    checked = int(_option(argv, "--false-veto-max", "200"))
+    torch.set_num_threads(1)
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    settings = load_shield_settings()
+    states, proposals = _inputs(count, seed=7)
+    load_before = os.getloadavg()
+    rows = []
+    run = _run(settings, states, proposals)
     rng = np.random.default_rng(11)
-    false_vetoes = sum(not _collides_within(shield, lo, hi, p, rng) for lo, hi, p in vetoes)
-    t = np.asarray(times)
-    counts = {v: verdicts.count(v) for v in ("approve", "veto", "fail_closed")}
+    vetoes = run["vetoes"]
+    sample = [vetoes[i] for i in rng.permutation(len(vetoes))[:checked]]
+    false = sum(not _collides_within(run["shield"], lo, hi, p, rng) for lo, hi, p in sample)
+    rows.append(_row(settings.engine, run, f"{false} of {len(sample)} checked"))
+    if baseline:
+        other = "taylor" if settings.engine == "affine" else "affine"
+        base = _run(dataclasses.replace(settings, engine=other), states[:baseline],
+                    proposals[:baseline])  # fmt: skip
+        rows.append(_row(other, base, "not measured"))
+    load_after = os.getloadavg()
     machine = platform.processor() or platform.machine()
-    p50, p99 = np.percentile(t, 50), np.percentile(t, 99)
     lines = [
         "# Shield decision benchmark",
         "",
         f"- date: {datetime.now(UTC):%Y-%m-%d %H:%M UTC}; machine: {machine}, "
-        f"{os.cpu_count()} cores, one core pinned, torch threads 1; {count} decisions, one run",
-        f"- horizon N = {settings.horizon_steps}, Taylor order {settings.taylor_order}, "
-        f"Bernstein order {settings.bernstein_order}, mode {settings.mode}; "
-        f"interval half-widths {HALF_WIDTHS.tolist()}",
-        "- reproduce: `.venv/bin/python -m benchmarks shield --decisions 1000`",
+        f"{os.cpu_count()} cores, one core pinned, torch threads 1, OPENBLAS_NUM_THREADS="
+        f"{os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}; one run",
+        f"- SHARED machine: load average {load_before[0]:.1f} before, {load_after[0]:.1f} after "
+        "(other engineers' work on the same 2 cores): wall times are inflated by the load; "
+        "CPU times (process_time) are the figure for one free core",
+        f"- horizon N = {settings.horizon_steps}, engine {settings.engine}, substeps "
+        f"{settings.substeps}, max_generators {settings.max_generators}, mode {settings.mode}, "
+        f"{len(settings.fallbacks)} fallbacks, observation noise {settings.observation_noise[0]}, "
+        f"deadline {settings.deadline_ms} ms (wall); interval half-widths {HALF_WIDTHS.tolist()}",
+        "- inputs: states along 64 simulated docking runs of the shipped policy from the "
+        "operational profile, before each run docks or collides; proposal = the policy's "
+        "command at the interval centre",
+        f"- reproduce: `OPENBLAS_NUM_THREADS=1 .venv/bin/python -m benchmarks.bench_shield "
+        f"--decisions {count} --baseline-decisions {baseline}`",
         "",
-        "| p50 ms | p99 ms | max ms | approve | veto | fail closed (deadline) | false vetoes |",
-        "|---|---|---|---|---|---|---|",
-        f"| {p50:.1f} | {p99:.1f} | {t.max():.1f} | {counts['approve']} | {counts['veto']} | "
-        f"{counts['fail_closed']} | {false_vetoes} of {len(vetoes)} |",
+        "| engine | decisions | wall p50 ms | wall p99 | wall max | CPU p50 ms | CPU p99 | CPU max "
+        "| approve | veto | fail closed | neutral unverified | false vetoes |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        *rows,
         "",
-        "Target: p99 < 20 ms. A false veto: none of 10^4 sampled trajectories collides.",
+        "Target: p99 < 20 ms. A false veto: a veto (or deadline fail-closed) for which none of "
+        f"{FALSE_VETO_SAMPLES} sampled trajectories (proposal at step 1, then the policy seeing "
+        "the state plus an error inside the noise bound) touches the cage within the horizon; "
+        "checked on a random subset of the vetoes. Neutral unverified: no candidate verified "
+        "(or the deadline passed): neutral and an alarm.",
     ]
     RESULTS.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

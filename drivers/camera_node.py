@@ -36,15 +36,17 @@ def encode_image(image: np.ndarray, encoding: str, jpeg_quality: int) -> bytes:
 def main(config) -> int:
     """Run the camera node until SIGTERM/SIGINT (config: bus.node.NodeConfig)."""
     from bus import keys
+    from bus.config import ConfigError as BusConfigError
     from bus.messages import Frame, SimTruth
     from bus.node import run_node
     from drivers.camera import CameraSourceError, SyntheticCamera, open_source
     from perception.config import ConfigError
 
     path = Path(config.config_path) if config.config_path else CONFIG_DIR / "camera.toml"
-    camera, effects, source_settings = load_camera(path), load_effects(path), load_source(path)
-    marker = load_marker()
+    # `rovshield node` reports bus.config.ConfigError as bad input (exit 2).
     try:
+        camera, effects = load_camera(path), load_effects(path)
+        source_settings, marker = load_source(path), load_marker()
         source = open_source(
             source_settings.kind,
             camera,
@@ -53,8 +55,10 @@ def main(config) -> int:
             source_settings.device,
             source_settings.udp_port,
         )
+    except ConfigError as error:
+        raise BusConfigError(str(error)) from error
     except CameraSourceError as error:
-        raise ConfigError(f"{path}: [source]: {error}") from error
+        raise BusConfigError(f"{path}: [source]: {error}") from error
     period = 1.0 / camera.fps
     with run_node(config) as node:
         frames = node.publisher(keys.CAMERA_FRAME, Frame)

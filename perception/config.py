@@ -212,13 +212,15 @@ class NoiseModel:
 
 @dataclass(frozen=True)
 class FilterSettings:
-    """max_accel_m_s2 (x, y, z) and max_yaw_accel bound the cage-frame accelerations; the
-    process noise std is process_accel_fraction times them."""
+    """max_accel_m_s2 (x, y, z) and max_yaw_accel_rad_s2 bound the cage-frame accelerations
+    (lost-marker widening); process_accel_std / model_accel_std (x, y, z [m/s^2], yaw
+    [rad/s^2]) are the white-acceleration noise of the constant-velocity and vehicle-model
+    predictions."""
 
     max_accel_m_s2: tuple[float, float, float]
     max_yaw_accel_rad_s2: float
-    process_accel_fraction: float
-    model_accel_fraction: float
+    process_accel_std: tuple[float, float, float, float]
+    model_accel_std: tuple[float, float, float, float]
     process_model: str
     max_speed_m_s: float
     max_yaw_rate_rad_s: float
@@ -363,8 +365,8 @@ def load_perception(
         filter=FilterSettings(
             max_accel_m_s2=filt.vector("max_accel_m_s2", 3, 1e-3, 100.0),  # type: ignore[arg-type]
             max_yaw_accel_rad_s2=filt.number("max_yaw_accel_rad_s2", 0.0, 100.0, None, True),
-            process_accel_fraction=filt.number("process_accel_fraction", 0.0, 10.0, None, True),
-            model_accel_fraction=filt.number("model_accel_fraction", 0.0, 10.0, 0.1, True),
+            process_accel_std=filt.vector("process_accel_std", 4, 1e-4, 100.0),  # type: ignore[arg-type]
+            model_accel_std=filt.vector("model_accel_std", 4, 1e-4, 100.0),  # type: ignore[arg-type]
             process_model=filt.choice(
                 "process_model", ("constant_velocity", "vehicle_model"), "constant_velocity"
             ),

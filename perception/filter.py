@@ -2,9 +2,13 @@
 
 Filter state, shape (8,): s = (x, y, z, psi, x', y', z', psi') in the cage frame C. (The
 docking state's body velocities u, v, w, r are derived from it in perception.interval.)
-Process model: constant velocity, piecewise-constant white acceleration per axis,
+Process model, when the applied command is not known: constant velocity, piecewise-constant
+white acceleration per axis,
     s_k+1 = F s_k + G a,  F = [[I, dt I], [0, I]],  a ~ N(0, diag(sigma_a^2)),
-sigma_a = process_accel_fraction * (the vehicle's max acceleration per axis).
+sigma_a = process_accel_std (per axis; a fraction of the vehicle's max acceleration). When it
+is known ([filter] process_model = "vehicle_model"): the plant model itself (an extended
+Kalman prediction, perception.process_model) with the smaller model-mismatch noise
+model_accel_std.
 Measurement: z = (x, y, z, psi) = H s + n, H = [I 0], n ~ N(0, R(range, viewing angle)).
 Innovations are gated by a chi-square test (4 dof); a run of gated detections restarts the
 filter from the newest measurement (the old estimate was wrong, not the new ones).
@@ -92,14 +96,10 @@ class DockingKalman:
         self.gap_s = gap_s
         self.step_s = step_s
         self.vehicle = vehicle
-        self._model_accel_std = settings.model_accel_fraction * np.array(
-            [*settings.max_accel_m_s2, settings.max_yaw_accel_rad_s2]
-        )
+        self._model_accel_std = np.asarray(settings.model_accel_std, dtype=np.float64)
         self._kf = KalmanFilter(dim_x=N_FILTER, dim_z=N_MEAS)
         self._kf.H = np.hstack([np.eye(N_MEAS), np.zeros((N_MEAS, N_MEAS))])
-        self._accel_std = settings.process_accel_fraction * np.array(
-            [*settings.max_accel_m_s2, settings.max_yaw_accel_rad_s2]
-        )
+        self._accel_std = np.asarray(settings.process_accel_std, dtype=np.float64)
         self._worst_accel_std = (
             np.array([*settings.max_accel_m_s2, settings.max_yaw_accel_rad_s2]) / k
         )

@@ -161,7 +161,7 @@ def observation_interval(
     # m(t) = F m ;  P0(t) = F P F'
     mean = f @ snapshot.mean
     carried = f @ snapshot.covariance @ f.T
-    published = carried + process_noise(dt, filter_settings.process_accel_fraction * accel)
+    published = carried + process_noise(dt, np.asarray(filter_settings.process_accel_std))
     half = k * np.sqrt(np.maximum(np.diag(carried), 0.0))
     half[:4] += 0.5 * accel * dt**2
     half[4:] += accel * dt

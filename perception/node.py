@@ -79,12 +79,18 @@ def to_message(estimate: Estimate, stamp: float, seq: int):
 def main(config) -> int:
     """Run the perception node until SIGTERM/SIGINT (config: bus.node.NodeConfig)."""
     from bus import keys
+    from bus.config import ConfigError as BusConfigError
     from bus.messages import Command, Frame, StateEstimate
     from bus.node import run_node
+    from perception.config import ConfigError
     from perception.frames import decode_frame
     from perception.pipeline import Perception
 
-    settings = load_node_settings(config.config_path)
+    try:
+        settings = load_node_settings(config.config_path)
+    except ConfigError as error:
+        # `rovshield node` reports bus.config.ConfigError as bad input (exit 2).
+        raise BusConfigError(str(error)) from error
     pipeline = Perception(settings)
     frame_period = 1.0 / settings.camera.fps
     counts = {"frames": 0, "bad_frames": 0, "detections": 0, "estimates": 0}

@@ -6,7 +6,7 @@ docking state d = (x, y, z, psi, u, v, w, r), integrated over dt with the ONE pl
     s_k+1 = g(s_k, command) = to_cage(rk4(to_docking(s_k), command, dt))
 The Jacobian G = dg/ds is taken by central differences (8 states, cheap next to the image
 work). What the model cannot know (currents, thrust and drag errors) enters as white
-acceleration noise of std model_accel_fraction * max acceleration.
+acceleration noise of std model_accel_std ([filter] in configs/perception.toml).
 """
 
 from __future__ import annotations

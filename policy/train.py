@@ -19,7 +19,11 @@ smoothly with the state; policy/weights/TRAINING.md has the measurements):
 - optional spatial smoothness regularisation of the actor (CAPS, Mysore et al. 2021): after
   each delayed actor update, one more actor step on
       smoothness_weight * mean_batch |mu(s + delta) - mu(s)|^2,  delta ~ U(box),
-  the box being smoothness_box (raw units). Safety is not in any of these terms.
+  the box being smoothness_box (raw units);
+- optional interval regularisation (as in certified training): one more actor step on
+      interval_weight * mean_batch sum_j (hi_j - lo_j),
+  [lo, hi] the interval bound of the command over s +- smoothness_box: a command that a
+  verifier can enclose tightly. Safety is not in any of these terms.
 
 Writes actor.pt, actor.onnx, training_log.csv (one row per episode) and
 training_curve.png into the output folder.
@@ -56,18 +60,19 @@ class TrainSettings:
     learning_rate: float = 1e-3
     buffer_size: int = 200_000
     learning_starts: int = 2_000
-    batch_size: int = 256
+    batch_size: int = 128
     gamma: float = 0.98
     tau: float = 0.005
     exploration_sigma: float = 0.2
     final_exploration_sigma: float = 0.05
     sigma_decay_start: float = 0.5
-    critic_hidden: tuple[int, ...] = (256, 256)
+    critic_hidden: tuple[int, ...] = (128, 128)
     reward: RewardSettings = RewardSettings()
     observation_noise: tuple[float, ...] = (0.03,) * 8
     actor_weight_decay: float = 1e-4
     smoothness_weight: float = 0.0
-    smoothness_box: tuple[float, ...] = (0.03, 0.03, 0.02, 0.03, 0.05, 0.05, 0.03, 0.05)
+    interval_weight: float = 0.0
+    smoothness_box: tuple[float, ...] = (0.06, 0.06, 0.04, 0.06, 0.1, 0.1, 0.06, 0.1)
     checkpoint_every: int = 0  # export the actor every N steps into out/checkpoints (0: never)
 
     def __post_init__(self) -> None:
@@ -77,8 +82,10 @@ class TrainSettings:
                 raise ValueError(f"TrainSettings.{name} must be 8 finite values >= 0")
         if not 0.0 <= self.sigma_decay_start <= 1.0:
             raise ValueError("TrainSettings.sigma_decay_start must be in [0, 1]")
-        if self.smoothness_weight < 0 or self.actor_weight_decay < 0:
-            raise ValueError("TrainSettings smoothness_weight / actor_weight_decay must be >= 0")
+        if min(self.smoothness_weight, self.interval_weight, self.actor_weight_decay) < 0:
+            raise ValueError(
+                "TrainSettings smoothness_weight, interval_weight, actor_weight_decay must be >= 0"
+            )
 
     def sigma_at(self, step: int) -> float:
         """Exploration noise standard deviation at environment step `step`."""
@@ -131,6 +138,22 @@ def _make_env(settings: TrainSettings) -> Any:
     return NoisyNormalisedObservation(env)
 
 
+def _interval_width(mu: Any, centre: Any, radius: Any) -> Any:
+    """Interval bound propagation through mu (Linear / ReLU / Tanh modules) of the boxes
+    centre +- radius (torch, (B, n) and (n,)): the output widths hi - lo, (B, n_out)."""
+    from torch import nn
+
+    mid, rad = centre, radius.expand_as(centre)
+    for module in mu:
+        if isinstance(module, nn.Linear):
+            # W [m - r, m + r] + b = [W m + b - |W| r, W m + b + |W| r]
+            mid, rad = module(mid), rad @ module.weight.abs().T
+        else:  # monotone activation
+            lo, hi = module(mid - rad), module(mid + rad)
+            mid, rad = (hi + lo) / 2.0, (hi - lo) / 2.0
+    return 2.0 * rad
+
+
 def _smooth_td3_class() -> Any:
     """SB3's TD3 plus the optional spatial smoothness step on the actor (module docstring)."""
     import torch
@@ -138,17 +161,26 @@ def _smooth_td3_class() -> Any:
 
     class SmoothTD3(TD3):
         smoothness_weight: float = 0.0
+        interval_weight: float = 0.0
         smoothness_box: Any = None  # torch (8,) half-widths in normalised units
 
         def train(self, gradient_steps: int, batch_size: int = 100) -> None:
             super().train(gradient_steps, batch_size)
-            if self.smoothness_weight <= 0.0 or self._n_updates % self.policy_delay != 0:
+            regularised = self.smoothness_weight > 0.0 or self.interval_weight > 0.0
+            if not regularised or self._n_updates % self.policy_delay != 0:
                 return
             obs = self.replay_buffer.sample(batch_size).observations  # type: ignore[union-attr]
-            delta = (torch.rand_like(obs) * 2.0 - 1.0) * self.smoothness_box
-            # L_s = w * mean_batch |mu(s + delta) - mu(s)|^2
-            difference = self.actor(obs + delta) - self.actor(obs)
-            loss = self.smoothness_weight * difference.pow(2).sum(dim=1).mean()
+            loss = torch.zeros(())
+            if self.smoothness_weight > 0.0:
+                delta = (torch.rand_like(obs) * 2.0 - 1.0) * self.smoothness_box
+                # L_s = w * mean_batch |mu(s + delta) - mu(s)|^2
+                difference = self.actor(obs + delta) - self.actor(obs)
+                loss = loss + self.smoothness_weight * difference.pow(2).sum(dim=1).mean()
+            if self.interval_weight > 0.0:
+                # L_i = w * mean_batch sum_j (hi_j - lo_j): interval bound of the command over
+                # the box s +- smoothness_box (what a verifier has to enclose)
+                width = _interval_width(self.actor.mu, obs, self.smoothness_box)
+                loss = loss + self.interval_weight * width.sum(dim=1).mean()
             self.actor.optimizer.zero_grad()
             loss.backward()
             self.actor.optimizer.step()
@@ -233,6 +265,7 @@ def train(
     for group in model.actor.optimizer.param_groups:
         group["weight_decay"] = settings.actor_weight_decay
     model.smoothness_weight = settings.smoothness_weight
+    model.interval_weight = settings.interval_weight
     model.smoothness_box = torch.as_tensor(
         np.asarray(settings.smoothness_box) / OBS_SCALE, dtype=torch.float32
     )

@@ -48,8 +48,8 @@ class RewardSettings:
     docking_bonus: float = 50.0
     yaw_weight: float = 0.3
     max_distance_m: float = 6.0
-    effort_penalty: float = 0.05
-    action_change_penalty: float = 0.1
+    effort_penalty: float = 0.1
+    action_change_penalty: float = 0.2
 
     def __post_init__(self) -> None:
         for name in ("effort_penalty", "action_change_penalty", "time_penalty"):

@@ -94,7 +94,7 @@ def test_perception_config_errors_name_file_and_key(tmp_path: Path) -> None:
     text = (Path(__file__).resolve().parent.parent / "configs" / "perception.toml").read_text()
     cases = {
         "coverage = 0.999": ("coverage = 1.5", "interval.coverage"),
-        "max_accel_m_s2 = [2.5, 2.5, 3.5]": ("max_accel_m_s2 = [2.5, 2.5]", "max_accel_m_s2"),
+        "max_accel_m_s2 = [3.8, 3.8, 4.0]": ("max_accel_m_s2 = [3.8, 3.8]", "max_accel_m_s2"),
         "[noise.apriltag]": ("[noise.other]", "noise.apriltag"),
     }
     for old, (new, key) in cases.items():

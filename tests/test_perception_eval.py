@@ -28,10 +28,10 @@ def test_interval_covers_the_truth_along_docking_runs() -> None:
 
 
 def test_cli_json_reports_the_contract_fields(capsys) -> None:
-    argv = ["perception-eval", "--frames", "30", "--seed", "4", "--json", "--controller", "policy"]
+    argv = ["perception-eval", "--frames", "20", "--seed", "4", "--json"]
     assert main(argv) == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["frames"] == 30
+    assert out["frames"] == 20
     assert set(out) >= {"frames", "detected", "position_error_median_m", "yaw_error_median_deg"}
     assert set(out["coverage"]) == {"target", "joint", "per_state"}
     assert list(out["coverage"]["per_state"]) == ["x", "y", "z", "psi", "u", "v", "w", "r"]

@@ -133,7 +133,7 @@ def test_vehicle_model_prediction_tracks_a_commanded_run_better_than_constant_ve
         return commands[counter["k"] - 1][None, :]
 
     truth = _plant_simulate()(state[None, :], policy, 60, vehicle, 0.1).states[0]
-    settings = dataclasses.replace(SETTINGS.filter, model_accel_fraction=0.05)
+    settings = dataclasses.replace(SETTINGS.filter, model_accel_std=(0.1, 0.1, 0.1, 0.2))
     model = DockingKalman(settings, step_s=0.1, vehicle=vehicle)
     plain = DockingKalman(settings, step_s=0.1)
     sigma = np.array([0.01, 0.02, 0.003, 0.01])

@@ -106,3 +106,23 @@ def test_nodes_turn_sim_truth_into_a_valid_covering_estimate(tmp_path: Path) -> 
             stop(perception)
     assert camera.returncode == 0, camera.stderr.read().decode()[-2000:]
     assert perception.returncode == 0, perception.stderr.read().decode()[-2000:]
+
+
+def test_bad_node_configs_exit_2_naming_the_problem(tmp_path: Path, capsys) -> None:
+    from shield.cli import main
+
+    bad = tmp_path / "perception.toml"
+    bad.write_text(
+        (CONFIGS / "perception.toml").read_text().replace("coverage = 0.999", "coverage = 3")
+    )
+    (tmp_path / "camera.toml").write_text((CONFIGS / "camera.toml").read_text())
+    (tmp_path / "cage.toml").write_text((CONFIGS / "cage.toml").read_text())
+    assert main(["node", "perception", "--config", str(bad)]) == 2
+    assert "interval.coverage" in capsys.readouterr().err
+    camera = tmp_path / "camera.toml"
+    camera.write_text(camera.read_text().replace('kind = "synthetic"', 'kind = "opencv"'))
+    from drivers.camera import gstreamer_available
+
+    if not gstreamer_available():  # with GStreamer the UDP source would open and wait
+        assert main(["node", "camera", "--config", str(camera)]) == 2
+        assert "GStreamer" in capsys.readouterr().err

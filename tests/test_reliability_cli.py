@@ -152,3 +152,4 @@ def test_docking_system_end_to_end_on_a_short_horizon(tmp_path, capsys):
     assert details["cell_status"].get("violated", 0) + details["cell_status"].get("unknown", 0) == 1
     assert summary["pfd_upper"] >= summary["pfd"] > 0 and summary["mc_samples"] == 64
     assert details["conservative_vs_monte_carlo"]
+    assert "why not verified" in (tmp_path / "r" / "report.md").read_text()

@@ -1,4 +1,4 @@
-"""Lean affine forms (first-order models) for the shield's fast reach (shield/runtime/fast_reach.py).
+"""Lean affine forms (first-order models) for the shield's fast reach (runtime/fast_reach.py).
 
 An `Affine` holds, for a batch of B rows, ONE scalar quantity
 
@@ -33,7 +33,7 @@ import numpy as np
 
 from shield.reach import rounding
 
-__all__ = ["AFFINE_OPS", "DUAL_OPS", "Affine", "Dual"]
+__all__ = ["AFFINE_OPS", "DUAL_OPS", "Affine", "Dual", "make_dual_ops", "sin_cos"]
 
 
 def _libm_error(values: np.ndarray) -> np.ndarray:
@@ -45,10 +45,12 @@ def _libm_error(values: np.ndarray) -> np.ndarray:
 class Affine:
     """c (B,) + g (B, G) . eps + [-r, r] (see the module docstring). Treat as immutable."""
 
-    __slots__ = ("c", "g", "r")
+    __slots__ = ("c", "g", "r", "_rho", "_trig")
 
     def __init__(self, c: np.ndarray, g: np.ndarray, r: np.ndarray) -> None:
         self.c, self.g, self.r = c, g, r
+        self._rho = None  # caches (forms are immutable): radius, (sin, cos) of this form
+        self._trig = None
 
     # -- construction and bounds -----------------------------------------------------------
     @classmethod
@@ -59,7 +61,9 @@ class Affine:
 
     def radius(self) -> np.ndarray:
         """Upper bound of |value - c| (B,)."""
-        return rounding.add_up(rounding.abs_sum_up(self.g), self.r)
+        if self._rho is None:
+            self._rho = rounding.add_up(rounding.abs_sum_up(self.g), self.r)
+        return self._rho
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Sound (lo, hi), each (B,)."""
@@ -87,9 +91,13 @@ class Affine:
         return Affine(-self.c, -self.g, self.r)
 
     def __sub__(self, other: Any) -> Affine:
+        if isinstance(other, Affine):
+            return self._with_error(
+                self.c - other.c, self.g - other.g, rounding.add_up(self.r, other.r)
+            )
         if isinstance(other, Dual):
             return NotImplemented
-        return self + (-other)
+        return self._with_error(self.c - other, self.g, self.r)
 
     def __rsub__(self, other: Any) -> Affine:
         return (-self) + other
@@ -108,16 +116,17 @@ class Affine:
 
 def multiply(a: Affine, b: Affine) -> Affine:
     """a * b (see the module docstring for the bound of the non-affine part)."""
-    la, lb = rounding.abs_sum_up(a.g), rounding.abs_sum_up(b.g)
+    # radii (cached per form): rho >= sum |g| + r bounds both the linear parts and the rest
+    rho_a, rho_b = a.radius(), b.radius()
     abs_ca, abs_cb = np.abs(a.c), np.abs(b.c)
     c = a.c * b.c
     g = a.c[:, None] * b.g + b.c[:, None] * a.g
     # coefficient errors: g_i = ca gb_i + cb ga_i (two products, one sum); c one product
     error = rounding.accumulated_error(
-        abs_ca * lb + abs_cb * la + np.abs(c), 2, g.shape[-1] + 1
+        abs_ca * rho_b + abs_cb * rho_a + np.abs(c), 2, g.shape[-1] + 1
     )
     nonlinear = rounding.sum_up(
-        rounding.mul_up(rounding.add_up(la, a.r), rounding.add_up(lb, b.r)),
+        rounding.mul_up(rho_a, rho_b),
         rounding.mul_up(a.r, abs_cb),
         rounding.mul_up(b.r, abs_ca),
     )
@@ -141,20 +150,29 @@ def _linearised(
     return Affine(np.asarray(value, dtype=np.float64), g, r)
 
 
+def sin_cos(a: Affine) -> tuple[Affine, Affine]:
+    """(sin a, cos a): f(m) + f'(m) (x - m) + R, |R| <= rho^2 / 2 (|f''| <= 1); computed
+    once per form (the dynamics take both of the same yaw)."""
+    if a._trig is None:
+        rho = a.radius()
+        s, c = np.sin(a.c), np.cos(a.c)
+        s_err, c_err = _libm_error(s), _libm_error(c)
+        rest = np.minimum(rounding.mul_up(0.5, rounding.mul_up(rho, rho)), 2.0)
+        a._trig = (
+            _linearised(a, s, c, s_err, c_err, rest),
+            _linearised(a, c, -s, c_err, s_err, rest),
+        )
+    return a._trig
+
+
 def sin(a: Affine) -> Affine:
-    """sin(a): sin m + cos m (x - m) + R, |R| <= rho^2 / 2."""
-    rho = a.radius()
-    s, c = np.sin(a.c), np.cos(a.c)
-    rest = rounding.mul_up(0.5, rounding.mul_up(rho, rho))
-    return _linearised(a, s, c, _libm_error(s), _libm_error(c), np.minimum(rest, 2.0))
+    """sin(a) (see sin_cos)."""
+    return sin_cos(a)[0]
 
 
 def cos(a: Affine) -> Affine:
-    """cos(a): cos m - sin m (x - m) + R, |R| <= rho^2 / 2."""
-    rho = a.radius()
-    s, c = np.sin(a.c), np.cos(a.c)
-    rest = rounding.mul_up(0.5, rounding.mul_up(rho, rho))
-    return _linearised(a, c, -s, _libm_error(c), _libm_error(s), np.minimum(rest, 2.0))
+    """cos(a) (see sin_cos)."""
+    return sin_cos(a)[1]
 
 
 def signed_square(a: Affine) -> Affine:
@@ -205,22 +223,25 @@ class _Ops:
 AFFINE_OPS = _Ops(sin=sin, cos=cos, signed_square=signed_square, abs=absolute)
 
 
+_SCALARS = (int, float, np.floating, np.ndarray)
+
+
 class Dual:
-    """(value, derivative) with derivative None meaning exactly zero (a held control)."""
+    """(value, derivative) with derivative None meaning exactly zero (a held control).
+
+    Works over any value type with +, -, * (Affine, or a tracer); plain numbers and arrays
+    are constants.
+    """
 
     __slots__ = ("v", "d")
 
-    def __init__(self, v: Affine, d: Affine | None) -> None:
+    def __init__(self, v: Any, d: Any) -> None:
         self.v, self.d = v, d
 
-    @staticmethod
-    def _lift(x: Any) -> Dual:
-        return x if isinstance(x, Dual) else Dual(x, None)
-
     def __add__(self, other: Any) -> Dual:
-        o = self._lift(other) if isinstance(other, (Dual, Affine)) else None
-        if o is None:
+        if isinstance(other, _SCALARS):
             return Dual(self.v + other, self.d)
+        o = other if isinstance(other, Dual) else Dual(other, None)
         d = self.d if o.d is None else (o.d if self.d is None else self.d + o.d)
         return Dual(self.v + o.v, d)
 
@@ -236,9 +257,9 @@ class Dual:
         return (-self) + other
 
     def __mul__(self, other: Any) -> Dual:
-        if not isinstance(other, (Dual, Affine)):
+        if isinstance(other, _SCALARS):
             return Dual(self.v * other, None if self.d is None else self.d * other)
-        o = self._lift(other)
+        o = other if isinstance(other, Dual) else Dual(other, None)
         terms = []
         if self.d is not None:
             terms.append(self.d * o.v)
@@ -250,16 +271,21 @@ class Dual:
     __rmul__ = __mul__
 
 
-def _dual_sin(a: Dual) -> Dual:
-    return Dual(sin(a.v), None if a.d is None else cos(a.v) * a.d)
+def make_dual_ops(base: Any) -> _Ops:
+    """ops for Duals over a value type whose ops are `base` (sin, cos, signed_square, abs):
+    d sin a = cos a da, d cos a = -sin a da, d (a|a|) = 2 |a| da."""
+
+    def dual_sin(a: Dual) -> Dual:
+        return Dual(base.sin(a.v), None if a.d is None else base.cos(a.v) * a.d)
+
+    def dual_cos(a: Dual) -> Dual:
+        return Dual(base.cos(a.v), None if a.d is None else -(base.sin(a.v) * a.d))
+
+    def dual_signed_square(a: Dual) -> Dual:
+        derivative = None if a.d is None else (base.abs(a.v) * a.d) * 2.0
+        return Dual(base.signed_square(a.v), derivative)
+
+    return _Ops(sin=dual_sin, cos=dual_cos, signed_square=dual_signed_square)
 
 
-def _dual_cos(a: Dual) -> Dual:
-    return Dual(cos(a.v), None if a.d is None else -(sin(a.v) * a.d))
-
-
-def _dual_signed_square(a: Dual) -> Dual:
-    return Dual(signed_square(a.v), None if a.d is None else (absolute(a.v) * a.d) * 2.0)
-
-
-DUAL_OPS = _Ops(sin=_dual_sin, cos=_dual_cos, signed_square=_dual_signed_square)
+DUAL_OPS = make_dual_ops(AFFINE_OPS)

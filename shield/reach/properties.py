@@ -192,7 +192,11 @@ class AlwaysConstraint:
 
 @dataclass(frozen=True)
 class SafeSetProperty:
-    """Wraps a SafeSetCheck hook: every whole-period piece must be reported "safe"."""
+    """Wraps a SafeSetCheck hook: every whole-period piece must be reported "safe".
+
+    A hook that also has `check_batch(lo (B, n), hi (B, n)) -> codes (B,)` (0 safe,
+    1 unknown, 2 unsafe, as shield.plant.box_check.CageCollisionCheck) is called once per
+    step for all pieces instead of once per piece."""
 
     hook: SafeSetCheck
     description: str = "safe set"
@@ -200,6 +204,15 @@ class SafeSetProperty:
     def proven(self, enclosure: StepEnclosure) -> np.ndarray:
         batch, n_pieces = enclosure.piece_lo.shape[:2]
         result = _finite(enclosure.piece_lo, enclosure.piece_hi)
+        check_batch = getattr(self.hook, "check_batch", None)
+        if check_batch is not None:  # one vectorised call for every piece of every box
+            if np.any(result):
+                n = enclosure.piece_lo.shape[-1]
+                lo = enclosure.piece_lo[result].reshape(-1, n)
+                hi = enclosure.piece_hi[result].reshape(-1, n)
+                codes = np.asarray(check_batch(lo, hi)).reshape(-1, n_pieces)
+                result[result] = np.all(codes == 0, axis=1)
+            return result
         for b in range(batch):
             for p in range(n_pieces):
                 if not result[b]:
@@ -213,6 +226,14 @@ class SafeSetProperty:
     ) -> np.ndarray:
         batch, samples = states.shape[:2]
         margin = np.full(batch, -np.inf)
+        check_batch = getattr(self.hook, "check_batch", None)
+        if check_batch is not None:
+            flat = states.reshape(-1, states.shape[-1])
+            finite = np.all(np.isfinite(flat), axis=1)
+            unsafe = np.zeros(flat.shape[0], dtype=bool)
+            if np.any(finite):
+                unsafe[finite] = np.asarray(check_batch(flat[finite], flat[finite])) == 2
+            return np.where(unsafe.reshape(batch, samples).any(axis=1), 1.0, margin)
         for b in range(batch):
             for t in range(samples):
                 if self.hook.check(states[b, t], states[b, t]) == "unsafe":

@@ -1,1 +1,8 @@
-"""shield/reliability."""
+"""Offline reliability from flight logs (the paper's global level).
+
+logs -> profile (OP, KL convergence: kl) -> partitions (cells, exact masses) -> verdicts
+(closed-loop verifier per cell, executor: local pool / Ray, resumable cache) -> estimate
+(pfd, bootstrap bound) beside montecarlo (Clopper-Pearson), tied together by assess and
+written by report. docking: the BlueROV2 system; reference: a system with a known answer.
+Nothing is imported here: import the modules you need.
+"""

@@ -122,10 +122,22 @@ def _serial(fn, chunks) -> Iterator[tuple[int, list[CellResult]]]:
         yield i, _call(fn, lo, hi)
 
 
+def _one_thread_per_worker() -> None:
+    """Pool initializer: one BLAS/OpenMP thread per worker, so that W workers use W cores
+    (as Ray does for its workers) instead of W times the BLAS default."""
+    try:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(1)
+    except ImportError:  # pragma: no cover - threadpoolctl comes with scikit-learn
+        pass
+
+
 def _local(fn, chunks, workers: int | None) -> Iterator[tuple[int, list[CellResult]]]:
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-    with ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
+    n_workers = workers or os.cpu_count() or 1
+    with ProcessPoolExecutor(max_workers=n_workers, initializer=_one_thread_per_worker) as pool:
         pending = {pool.submit(_call, fn, lo, hi): i for i, (lo, hi) in enumerate(chunks)}
         try:
             while pending:

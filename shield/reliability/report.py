@@ -197,6 +197,20 @@ def _plot_pfd(a: Assessment, path: Path) -> None:
     plt.close(fig)
 
 
+def _reason_lines(a: Assessment, top: int = 5) -> list[str]:
+    """The verifier's most frequent reasons for the cells it did not verify."""
+    reasons = Counter(
+        r.reason.split("; ", 1)[1]
+        for r in a.run.results
+        if r.status != "verified" and "; " in r.reason
+    )
+    if not reasons:
+        return []
+    lines = ["| cells | why not verified (most frequent) |", "|---|---|"]
+    lines += [f"| {n} | {why} |" for why, n in reasons.most_common(top)]
+    return [*lines, ""]
+
+
 def _fmt(p: float | None) -> str:
     return "n/a" if p is None else f"{p:.4g}"
 
@@ -266,6 +280,7 @@ def write_report(a: Assessment, out_dir: str | Path) -> Path:
         "",
         "![cell verdicts](cells.png)",
         "",
+        *_reason_lines(a),
         "## Operational profile",
         "",
         f"{a.profile.description}, fitted on {a.samples.shape[0]} missions. Fixed components "

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from shield.reach import rounding
-from shield.reach.affine_form import AFFINE_OPS, DUAL_OPS, Affine, Dual
+from shield.reach.affine_form import Affine
 
 __all__ = ["FastReachSettings", "FastReachResult", "fast_reach"]
 
@@ -42,6 +42,7 @@ class FastReachSettings:
     max_generators: generators kept between steps (the rest fold into remainders).
     validation_tries: a priori enclosure attempts per step before the row is unproven.
     mode, symbolic: the network's ReLU handling and symbolic remainder (NetworkReachSettings).
+    control_symbols: the network's own (neuron) symbols kept in the controls per row.
     """
 
     substeps: int = 1
@@ -49,7 +50,7 @@ class FastReachSettings:
     validation_tries: int = 4
     mode: str = "optimized"
     symbolic: bool = True
-    scheme: str = "time_generator"
+    control_symbols: int = 16
 
     def __post_init__(self) -> None:
         if self.substeps < 1 or self.substeps & (self.substeps - 1):
@@ -60,9 +61,10 @@ class FastReachSettings:
 
 @dataclass(frozen=True)
 class FastReachResult:
-    """verified (B,) bool; reasons: per row "" (verified) or why not; steps_done (B,) int;
-    period_lower/upper (B, K, n) whole-period boxes of steps 1..K (K = steps reached by any
-    row; rows that stopped earlier repeat -inf/+inf)."""
+    """verified (B,) bool; reasons: per row "" (verified) or why not; steps_done (B,) int
+    (steps analysed); period_lower/upper (B, K, n) whole-period boxes of steps 1..K (K =
+    steps reached by any row): -inf/+inf after a row stopped and at a step that was not
+    validated (an unproven cage check still has a sound box)."""
 
     verified: np.ndarray
     reasons: tuple[str, ...]
@@ -72,24 +74,6 @@ class FastReachResult:
 
 
 # ---------------------------------------------------------------------- layout helpers
-
-
-def _split(c: np.ndarray, g: np.ndarray, r: np.ndarray) -> list[Affine]:
-    """(B, n), (B, n, G), (B, n) -> n Affines."""
-    return [Affine(c[:, i], g[:, i, :], r[:, i]) for i in range(c.shape[1])]
-
-
-def _join(forms: list[Affine], n_generators: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """n Affines -> (B, n), (B, n, G), (B, n), padding generator blocks with zeros."""
-    batch = forms[0].c.shape[0]
-    g = np.zeros((batch, len(forms), n_generators))
-    for i, form in enumerate(forms):
-        g[:, i, : form.g.shape[-1]] = form.g
-    return (
-        np.stack([f.c for f in forms], axis=1),
-        g,
-        np.stack([f.r for f in forms], axis=1),
-    )
 
 
 def _pad(g: np.ndarray, n_generators: int) -> np.ndarray:
@@ -145,140 +129,126 @@ def _compact_and_symbolize(c, g, r, keep: int):
 Rhs = Callable[[list, list, Any], list]
 
 
-def _as_affine(value: Any, like: Affine) -> Affine:
-    if isinstance(value, Affine):
-        return value
-    values = np.broadcast_to(np.asarray(value, dtype=np.float64), like.c.shape)
-    return Affine.constant(values, like.g.shape[-1])
+class _Evaluator:
+    """The dynamics traced once (CompiledRhs, cached per dynamics object): f(x, u) and the
+    dual J(x) t on stacked forms (n, B) / (n, B, W) / (n, B)."""
+
+    _cache: dict[int, tuple[Any, Any, Any]] = {}
+
+    def __init__(self, dynamics: Any) -> None:
+        from shield.runtime.compiled_rhs import CompiledRhs
+
+        cached = self._cache.get(id(dynamics))
+        if cached is None or cached[0] is not dynamics:
+            n, m = dynamics.n_states, dynamics.n_controls
+            cached = (
+                dynamics,
+                CompiledRhs(dynamics.rhs, n, m),
+                CompiledRhs(dynamics.rhs, n, m, dual=True),
+            )
+            self._cache[id(dynamics)] = cached
+        self.plain, self.dual = cached[1], cached[2]
 
 
-def _a_priori(rhs: Rhs, x: list[Affine], u: list[Affine], f0, h: float, tries: int):
-    """(P, f(P), ok (B,)): P = x + [0, h] F with f(P) inside F proven for rows where ok."""
-    f0_lo, f0_hi = zip(*(form.bounds() for form in f0), strict=True)
-    f_lo, f_hi = np.stack(f0_lo, axis=1), np.stack(f0_hi, axis=1)
-    spread = 0.25 * (f_hi - f_lo) + 1e-9 * (1.0 + np.abs(f_lo) + np.abs(f_hi))
-    f_lo, f_hi = f_lo - spread, f_hi + spread
-    ok = np.zeros(f_lo.shape[0], dtype=bool)
+Forms = tuple[np.ndarray, np.ndarray, np.ndarray]  # c (n, B), g (n, B, W), r (n, B)
+
+
+def _cat(*forms: Forms) -> Forms:
+    return tuple(np.concatenate(parts) for parts in zip(*forms, strict=True))  # type: ignore
+
+
+def _scaled(x: Forms, k: float) -> Forms:
+    """k x, every coefficient rounded once (its error joins r)."""
+    c, g = x[0] * k, x[1] * k
+    error = rounding.single_op_error(np.abs(c) + np.abs(g).sum(axis=-1), g.shape[-1] + 1)
+    return c, g, rounding.add_up(rounding.mul_up(abs(k), x[2]), error)
+
+
+def _added(x: Forms, y: Forms) -> Forms:
+    c, g = x[0] + y[0], x[1] + y[1]
+    error = rounding.single_op_error(np.abs(c) + np.abs(g).sum(axis=-1), g.shape[-1] + 1)
+    return c, g, rounding.sum_up(x[2], y[2], error)
+
+
+def _plus_interval(x: Forms, lo: np.ndarray, hi: np.ndarray) -> Forms:
+    """x + [lo, hi] (centre shift plus radius)."""
+    mid = 0.5 * (lo + hi)
+    rad = np.maximum(rounding.sub_up(hi, mid), rounding.sub_up(mid, lo))
+    c = x[0] + mid
+    return c, x[1], rounding.sum_up(x[2], rad, rounding.single_op_error(np.abs(c), 1))
+
+
+def _widened(lo: np.ndarray, hi: np.ndarray, fraction: float) -> tuple[np.ndarray, np.ndarray]:
+    slack = fraction * (hi - lo) + 1e-9 * (1.0 + np.abs(lo) + np.abs(hi))
+    return lo - slack, hi + slack
+
+
+def _a_priori(ev: _Evaluator, x: Forms, u: Forms, h: float, tries: int, trend=None):
+    """(f(x0), P, f(P), ok (B,)): P = x0 + [0, h] F with f(P) inside F proven where ok.
+
+    The first F is f(x0)'s box extended by h x'' (`trend`: the box of x'' over the last step,
+    (n, B) pairs, or None) and widened by 10%; a failing row is retried around f(P)'s hull.
+    A tight F keeps P, and through it the second-order term, narrow. Measured on the held
+    fallbacks (benchmark states): without the trend 2.3 evaluations of f per step, with it
+    1.7, for step-10 boxes 0-4% wider in position and yaw (widening by 25% instead: 1.6, but
+    yaw 12% wider; starting from the last step's whole box: yaw rate 5x wider).
+    """
+    f0 = ev.plain.stacked(*_cat(x, u))
+    f_lo, f_hi = _bounds(*f0)
+    if trend is not None:  # f changes by about h x'' over the step (the last step's x'')
+        f_lo = f_lo + np.minimum(0.0, h * trend[0])
+        f_hi = f_hi + np.maximum(0.0, h * trend[1])
+    f_lo, f_hi = _widened(f_lo, f_hi, 0.1)
+    ok = np.zeros(x[0].shape[1], dtype=bool)
     for _ in range(tries):
         step_lo = np.minimum(0.0, rounding.mul_down(h, f_lo))
         step_hi = np.maximum(0.0, rounding.mul_up(h, f_hi))
-        P = [_add_interval(x[i], step_lo[:, i], step_hi[:, i]) for i in range(len(x))]
-        fP = [_as_affine(v, P[0]) for v in rhs(P, u, AFFINE_OPS)]
-        lo, hi = zip(*(form.bounds() for form in fP), strict=True)
-        lo, hi = np.stack(lo, axis=1), np.stack(hi, axis=1)
-        inside = np.all((lo >= f_lo) & (hi <= f_hi), axis=1)
-        finite = np.all(np.isfinite(lo) & np.isfinite(hi), axis=1)
-        ok = inside & finite
-        if np.all(inside | ~finite):
-            return P, fP, ok
-        # widen the failing rows around the new image and try again
-        grow = ~inside[:, None]
-        new_lo, new_hi = np.minimum(lo, f_lo), np.maximum(hi, f_hi)
-        slack = 0.1 * (new_hi - new_lo) + 1e-9 * (1.0 + np.abs(new_lo) + np.abs(new_hi))
-        f_lo = np.where(grow, new_lo - slack, f_lo)
-        f_hi = np.where(grow, new_hi + slack, f_hi)
-    return P, fP, ok  # the last P, f(P) were computed with the F that failed: not `ok` rows
-
-
-def _step(rhs: Rhs, c, g, r, u: list[Affine], h: float, tries: int):
-    """One integration step of length h: (end c, g, r), whole-step box (lo, hi), ok (B,)."""
-    n_gen = max([g.shape[-1]] + [f.g.shape[-1] for f in u])
-    g = _pad(g, n_gen)
-    u = [Affine(f.c, _pad(f.g, n_gen), f.r) for f in u]
-    x = _split(c, g, r)
-    f0 = [_as_affine(v, x[0]) for v in rhs(x, u, AFFINE_OPS)]
-    P, fP, ok = _a_priori(rhs, x, u, f0, h, tries)
-    duals = rhs(
-        [Dual(p, fp) for p, fp in zip(P, fP, strict=True)],
-        [Dual(v, None) for v in u],
-        DUAL_OPS,
-    )
-    second = [
-        _as_affine(d.d, x[0]) if isinstance(d, Dual) and d.d is not None else Affine.constant(
-            np.zeros_like(c[:, 0]), n_gen
-        )
-        for d in duals
-    ]
-    half_h2 = 0.5 * h * h  # exact: h is a power-of-two fraction of the period
-    ends, box_lo, box_hi = [], [], []
-    for i in range(len(x)):
-        a = f0[i] * h
-        b = second[i] * half_h2
-        ends.append(x[i] + a + b)
-        # x(t) = x0 + tau a + tau^2 b, tau in [0, 1]: box(x0) + hull(0, box(a) + [0,1] box(b))
-        a_lo, a_hi = a.bounds()
-        b_lo, b_hi = b.bounds()
-        move_lo = np.minimum(0.0, rounding.add_down(a_lo, np.minimum(0.0, b_lo)))
-        move_hi = np.maximum(0.0, rounding.add_up(a_hi, np.maximum(0.0, b_hi)))
-        x_lo, x_hi = x[i].bounds()
-        p_lo, p_hi = P[i].bounds()
-        box_lo.append(np.maximum(rounding.add_down(x_lo, move_lo), p_lo))
-        box_hi.append(np.minimum(rounding.add_up(x_hi, move_hi), p_hi))
-    end = _join(ends, max(e.g.shape[-1] for e in ends))
-    return end, np.stack(box_lo, axis=1), np.stack(box_hi, axis=1), ok
-
-
-def _time_step(rhs: Rhs, c, g, r, u: list[Affine], h: float, tries: int, guess=None):
-    """One step of length h, first order with a time generator (see the module docstring).
-
-    guess: (lo, hi) (B, n) starting box for F (e.g. the previous step's), or None.
-    Returns (end c, g, r), whole-step box (lo, hi), ok (B,), the validated F (lo, hi).
-    """
-    n_gen = max([g.shape[-1]] + [f.g.shape[-1] for f in u]) + 1  # + the time generator
-    sigma = n_gen - 1
-    g = _pad(g, n_gen)
-    u = [Affine(f.c, _pad(f.g, n_gen), f.r) for f in u]
-    x = _split(c, g, r)
-    if guess is None:
-        f0 = [_as_affine(v, x[0]) for v in rhs(x, u, AFFINE_OPS)]
-        f_lo, f_hi = (np.stack(b, axis=1) for b in zip(*(f.bounds() for f in f0), strict=True))
-    else:
-        f_lo, f_hi = guess
-    slack = 0.1 * (f_hi - f_lo) + 1e-9 * (1.0 + np.abs(f_lo) + np.abs(f_hi))
-    f_lo, f_hi = f_lo - slack, f_hi + slack
-    ok = np.zeros(c.shape[0], dtype=bool)
-    half_h = 0.5 * h  # exact
-    for _ in range(tries):
-        # x(t) - x0 in t F, t = (h/2)(1 + sigma): (h/2) F_mid (1 + sigma) + t [-F_rad, F_rad]
-        f_mid = 0.5 * (f_lo + f_hi)
-        f_rad = np.maximum(rounding.sub_up(f_hi, f_mid), rounding.sub_up(f_mid, f_lo))
-        shift = half_h * f_mid  # one rounding: |shift - (h/2) F_mid| <= U |shift|
-        # |d(t) - shift (1 + sigma)| <= h F_rad + 2 |shift - (h/2) F_mid|
-        spread = rounding.add_up(
-            rounding.mul_up(h, f_rad), rounding.mul_up(2.0, rounding.single_op_error(np.abs(shift), 1))
-        )
-        P = []
-        for i in range(len(x)):
-            gi = x[i].g.copy()
-            gi[:, sigma] = shift[:, i]
-            ci = x[i].c + shift[:, i]
-            error = rounding.single_op_error(np.abs(ci), 1)
-            P.append(Affine(ci, gi, rounding.sum_up(x[i].r, spread[:, i], error)))
-        fP = [_as_affine(v, P[0]) for v in rhs(P, u, AFFINE_OPS)]
-        lo, hi = (np.stack(b, axis=1) for b in zip(*(f.bounds() for f in fP), strict=True))
-        inside = np.all((lo >= f_lo) & (hi <= f_hi), axis=1)
-        finite = np.all(np.isfinite(lo) & np.isfinite(hi), axis=1)
+        P = _plus_interval(x, step_lo, step_hi)
+        fP = ev.plain.stacked(*_cat(P, u))
+        lo, hi = _bounds(*fP)
+        inside = np.all((lo >= f_lo) & (hi <= f_hi), axis=0)
+        finite = np.all(np.isfinite(lo) & np.isfinite(hi), axis=0)
         ok = inside & finite
         if np.all(inside | ~finite):
             break
-        grow = ~inside[:, None]
-        new_lo, new_hi = np.minimum(lo, f_lo), np.maximum(hi, f_hi)
-        slack = 0.1 * (new_hi - new_lo) + 1e-9 * (1.0 + np.abs(new_lo) + np.abs(new_hi))
-        f_lo = np.where(grow, new_lo - slack, f_lo)
-        f_hi = np.where(grow, new_hi + slack, f_hi)
-    # x(h) = x0 + int_0^h f(x(t)) dt, f(x(t)) in a(eps) + b sigma(t) + [-rho, rho]:
-    # int_0^h sigma(t) dt = 0, so x(h) in x0 + h (a(eps) + [-rho, rho])
-    ends, box_lo, box_hi = [], [], []
-    for i in range(len(x)):
-        fi = fP[i]
-        gi = fi.g.copy()
-        gi[:, sigma] = 0.0
-        ends.append(x[i] + Affine(fi.c, gi, fi.r) * h)
-        p_lo, p_hi = P[i].bounds()
-        box_lo.append(p_lo)
-        box_hi.append(p_hi)
-    end = _join(ends, n_gen)
-    return end, np.stack(box_lo, axis=1), np.stack(box_hi, axis=1), ok, (lo, hi)
+        # widen the failing rows around the new image and try again
+        grow = ~inside[None, :]
+        new_lo, new_hi = _widened(np.minimum(lo, f_lo), np.maximum(hi, f_hi), 0.1)
+        f_lo = np.where(grow, new_lo, f_lo)
+        f_hi = np.where(grow, new_hi, f_hi)
+    # rows not `ok`: the last P, f(P) belong to an F that failed (the caller drops them)
+    return f0, P, fP, ok
+
+
+def _step(ev: _Evaluator, c, g, r, u: list[Affine], h: float, tries: int, trend=None):
+    """One integration step of length h: (end c, g, r), whole-step box (lo, hi), ok (B,).
+    State layout (B, n) / (B, n, W) / (B, n); u: the m control forms."""
+    n_gen = max([g.shape[-1]] + [f.g.shape[-1] for f in u])
+    x = (c.T, _pad(g, n_gen).transpose(1, 0, 2), r.T)
+    uf = (
+        np.stack([f.c for f in u]),
+        np.stack([_pad(f.g, n_gen) for f in u]),
+        np.stack([f.r for f in u]),
+    )
+    f0, P, fP, ok = _a_priori(ev, x, uf, h, tries, trend)
+    second = ev.dual.stacked(*_cat(P, fP, uf))
+    trend = _bounds(*second)
+    # any rounding of h^2/2 is covered: _scaled bounds the product's error, and the factor
+    # itself (computed once) only needs to be >= the exact h^2/2 -> round it up
+    a = _scaled(f0, h)
+    b = _scaled(second, float(rounding.up(0.5 * h * h)))
+    end = _added(_added(x, a), b)
+    # x(t) = x0 + tau a + tau^2 b, tau in [0, 1]: box(x0) + hull(0, box(a) + [0, 1] box(b))
+    a_lo, a_hi = _bounds(*a)
+    b_lo, b_hi = _bounds(*b)
+    move_lo = np.minimum(0.0, rounding.add_down(a_lo, np.minimum(0.0, b_lo)))
+    move_hi = np.maximum(0.0, rounding.add_up(a_hi, np.maximum(0.0, b_hi)))
+    x_lo, x_hi = _bounds(*x)
+    p_lo, p_hi = _bounds(*P)
+    box_lo = np.maximum(rounding.add_down(x_lo, move_lo), p_lo)
+    box_hi = np.minimum(rounding.add_up(x_hi, move_hi), p_hi)
+    end_state = (end[0].T.copy(), end[1].transpose(1, 0, 2).copy(), end[2].T.copy())
+    return end_state, box_lo.T, box_hi.T, ok, trend
 
 
 # ---------------------------------------------------------------------- the network
@@ -298,6 +268,7 @@ def _network_controls(network, c, g, r, noise, settings: FastReachSettings):
         noise_block[:, np.arange(n), np.arange(n)] = noise
         blocks.append(noise_block)
     data = np.concatenate(blocks, axis=2)
+    blocks_width = data.shape[-1] - 2  # the state's generators and the noise generators
     basis = MonomialBasis.get(1, 1)  # a dummy variable: every generator is a symbol
     tm = TaylorModel._unsafe(data, 2, -r, r.copy(), basis, 1)
     out = propagate_network(
@@ -313,7 +284,19 @@ def _network_controls(network, c, g, r, noise, settings: FastReachSettings):
     rad = rounding.sum_up(
         rad, np.abs(data[..., 1]), rounding.single_op_error(np.abs(centre), 1)
     )  # the dummy variable's coefficient (zero in practice) joins the remainder
-    forms = [Affine(centre[:, j], data[:, j, 2:], rad[:, j]) for j in range(data.shape[1])]
+    # the neuron symbols (columns past the inputs') appear in the controls only: keep the
+    # `control_symbols` most important per row (Girard's score over the outputs), fold the
+    # rest into the remainders (as _compact_and_symbolize does for the state)
+    own = data[..., 2 + blocks_width :]
+    if own.shape[-1] > settings.control_symbols:
+        magnitude = np.abs(own)
+        score = magnitude.sum(axis=1) - magnitude.max(axis=1)
+        order = np.argsort(-score, axis=1, kind="stable")
+        own = np.take_along_axis(own, order[:, None, :], axis=2)
+        rad = rounding.add_up(rad, rounding.abs_sum_up(own[..., settings.control_symbols :]))
+        own = own[..., : settings.control_symbols]
+    linear = np.concatenate([data[..., 2 : 2 + blocks_width], own], axis=-1)
+    forms = [Affine(centre[:, j], linear[:, j], rad[:, j]) for j in range(data.shape[1])]
     # the plain interval bound of the network can be tighter (a saturated tanh output):
     # per component keep whichever enclosure is narrower (both contain the true command)
     x_lo, x_hi = _bounds(c, g, r)
@@ -373,35 +356,32 @@ def fast_reach(
     done = np.zeros(batch, dtype=int)
     period_lo, period_hi = [], []
     rows = np.arange(batch)  # the rows still in the computation (alive ones)
-    guess = None  # the last validated derivative box per row (warm start)
+    evaluator = _Evaluator(dynamics)
+    trend = None  # per row, the box of x'' over the last step (see _a_priori)
     for step in range(1, steps + 1):
         held_now = [Affine(k.c[rows], k.g[rows], k.r[rows]) for k in held]
         networked = use_network[rows]
         if step == 1 or not np.any(networked):
             controls = held_now
         else:
-            net = _network_controls(network, c, g, r, noise, settings)
-            controls = [
-                Affine(
-                    np.where(networked, v.c, k.c),
-                    np.where(networked[:, None], v.g, 0.0),
-                    np.where(networked, v.r, 0.0),
-                )
-                for v, k in zip(net, held_now, strict=True)
-            ]
+            # the network only on the rows that use it; the others keep their held command
+            net = _network_controls(
+                network, c[networked], g[networked], r[networked], noise, settings
+            )
+            controls = []
+            for v, k in zip(net, held_now, strict=True):
+                cc, rr = k.c.copy(), k.r.copy()
+                gg = np.zeros((rows.size, v.g.shape[-1]))
+                cc[networked], gg[networked], rr[networked] = v.c, v.g, v.r
+                controls.append(Affine(cc, gg, rr))
         step_lo = np.full((rows.size, n), np.inf)
         step_hi = np.full((rows.size, n), -np.inf)
         ok_all = np.ones(rows.size, dtype=bool)
         with np.errstate(all="ignore"):  # a row that overflows is unproven, not an error
             for _ in range(settings.substeps):
-                if settings.scheme == "time_generator":
-                    (c, g, r), b_lo, b_hi, ok, guess = _time_step(
-                        dynamics.rhs, c, g, r, controls, h, settings.validation_tries, guess
-                    )
-                else:
-                    (c, g, r), b_lo, b_hi, ok = _step(
-                        dynamics.rhs, c, g, r, controls, h, settings.validation_tries
-                    )
+                (c, g, r), b_lo, b_hi, ok, trend = _step(
+                    evaluator, c, g, r, controls, h, settings.validation_tries, trend
+                )
                 step_lo, step_hi = np.minimum(step_lo, b_lo), np.maximum(step_hi, b_hi)
                 ok_all &= ok
                 c, g, r = _compact_and_symbolize(c, g, r, settings.max_generators)
@@ -417,7 +397,9 @@ def fast_reach(
                 reasons[b] = f"cage clearance not proven at step {step}"
         done[rows] = step
         full_lo, full_hi = np.full((batch, n), -np.inf), np.full((batch, n), np.inf)
-        full_lo[rows], full_hi[rows] = step_lo, step_hi
+        # an unvalidated step's boxes enclose nothing: report them as unbounded
+        full_lo[rows] = np.where(checkable[:, None], step_lo, -np.inf)
+        full_hi[rows] = np.where(checkable[:, None], step_hi, np.inf)
         period_lo.append(full_lo)
         period_hi.append(full_hi)
         keep = checkable & (codes == 0)
@@ -427,8 +409,7 @@ def fast_reach(
         if not np.all(keep):  # drop the unproven rows: they cost work and prove nothing
             rows = rows[keep]
             c, g, r = c[keep], g[keep], r[keep]
-            if guess is not None:
-                guess = (guess[0][keep], guess[1][keep])
+            trend = (trend[0][:, keep], trend[1][:, keep])
     return FastReachResult(
         verified=alive.copy(),
         reasons=tuple(reasons),
