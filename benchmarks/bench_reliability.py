@@ -65,6 +65,7 @@ def _time_table(n: int, steps: int) -> tuple[list[str], dict]:
             w.append(width)
         out[mode] = times
         widths[mode] = (np.nanmedian(np.array(w), axis=0), verdicts)
+    total = {m: 500 * statistics.mean(t) for m, t in out.items()}
     lines = [
         f"### Computing time per initial interval ({n} intervals, {steps} steps, 1 process)",
         "",
@@ -81,6 +82,11 @@ def _time_table(n: int, steps: int) -> tuple[list[str], dict]:
     for mode in ("polar", "optimized"):
         counts = {v: widths[mode][1].count(v) for v in sorted(set(widths[mode][1]))}
         lines.append(f"\nVerdicts, {mode}: {counts}")
+    lines.append(
+        f"\nThe paper's 500 intervals, extrapolated from these means (not run unless "
+        f"REL_BENCH_INTERVALS=500): POLAR {total['polar']:.0f} s, 3-case "
+        f"{total['optimized']:.0f} s in total."
+    )
     _plot_widths(widths, RESULTS / "reliability_width.png")
     lines += ["", "![mean box width over steps](reliability_width.png)", ""]
     return lines, out
@@ -265,7 +271,20 @@ def main() -> int:
             lines += part()
         except Exception as exc:  # noqa: BLE001 - the results file says what could not run
             lines += [f"### {name}: not measured", "", f"{type(exc).__name__}: {exc}", ""]
-    lines.append(f"Total benchmark time {time.perf_counter() - started:.0f} s.")
+    lines += [
+        "Notes: the time for 10,000 cells is extrapolated from the measured rate, not run. The",
+        "time table and cells/s use a short horizon (REL_BENCH_STEPS) because the verifier's",
+        "boxes outgrow the cage test after ~12-16 steps from any cell; the configured mission",
+        "horizon (configs/reliability.toml) is measured as well: each cell stops at its first",
+        "unproven step, so its cost is that of those steps. Sizes: REL_BENCH_INTERVALS,",
+        "REL_BENCH_CELLS, REL_BENCH_STEPS, REL_BENCH_RAY.",
+        "",
+        f"Total benchmark time {time.perf_counter() - started:.0f} s.",
+        "",
+        f"Command: `REL_BENCH_INTERVALS={n_intervals} REL_BENCH_CELLS={n_cells} "
+        f"REL_BENCH_STEPS={steps} REL_BENCH_RAY={int(use_ray)} "
+        ".venv/bin/python -m benchmarks reliability`",
+    ]
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "reliability.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

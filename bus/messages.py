@@ -205,6 +205,10 @@ class Telemetry:
     sent: the last command written as MANUAL_CONTROL (normalised back to [-1, 1]);
     command_age_s: age of the approved command it came from (the dead-man sends neutral when
     that exceeds its limit); heartbeat_age_s: seconds since the autopilot's last HEARTBEAT.
+    Rate sensors (optional, None when not reported): yaw_rate_rad_s = ATTITUDE.yawspeed
+    [rad/s] (the gyro) and attitude_age_s its age [s] at `stamp`; velocity_ned =
+    LOCAL_POSITION_NED (vx, vy, vz) [m/s] (a DVL through ArduSub; a vehicle without one
+    reports none or zeros, so users decide by configuration) and velocity_age_s its age [s].
     """
 
     stamp: float
@@ -222,6 +226,10 @@ class Telemetry:
     command_age_s: float | None = None
     heartbeat_age_s: float | None = None
     deadman: bool = False
+    yaw_rate_rad_s: float | None = None
+    attitude_age_s: float | None = None
+    velocity_ned: tuple[float, ...] | None = vector(3, default=None)
+    velocity_age_s: float | None = None
 
     def __post_init__(self) -> None:
         check_message(self)

@@ -17,6 +17,7 @@ Optional [node] table of the config file:
 from __future__ import annotations
 
 import logging
+import math
 import time
 from typing import Any
 
@@ -45,6 +46,13 @@ def telemetry_message(
     if sent_values is not None:
         sent = Command.from_values(sent_values, stamp=now, seq=seq, source="driver")
     age = stats.get("last_command_age_s")
+    # Rate sensors for perception (gyro yaw rate, DVL velocity); non-finite values are left out.
+    yaw_rate = attitude.yawspeed if attitude is not None else None
+    yaw_rate = yaw_rate if yaw_rate is not None and math.isfinite(yaw_rate) else None
+    velocity = None
+    if position is not None:
+        ned = (position.vx, position.vy, position.vz)
+        velocity = ned if all(math.isfinite(value) for value in ned) else None
     return Telemetry(
         stamp=now,
         seq=seq,
@@ -61,6 +69,10 @@ def telemetry_message(
         command_age_s=float(age) if age is not None and age >= 0 else None,
         heartbeat_age_s=now - heartbeat.stamp if heartbeat is not None else None,
         deadman=bool(stats.get("deadman_neutral", True)),
+        yaw_rate_rad_s=yaw_rate,
+        attitude_age_s=max(0.0, now - attitude.stamp) if yaw_rate is not None else None,
+        velocity_ned=velocity,
+        velocity_age_s=max(0.0, now - position.stamp) if velocity is not None else None,
     )
 
 

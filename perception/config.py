@@ -25,6 +25,7 @@ __all__ = [
     "MarkerSpec",
     "NoiseModel",
     "PerceptionSettings",
+    "SensorSettings",
     "SyntheticEffects",
     "load_camera",
     "load_effects",
@@ -235,6 +236,26 @@ class IntervalSettings:
 
 
 @dataclass(frozen=True)
+class SensorSettings:
+    """The autopilot's rate sensors fused with the camera ([sensors] in perception.toml).
+
+    gyro: fuse ATTITUDE.yawspeed as a measurement of r; dvl: fuse the DVL velocity
+    (LOCAL_POSITION_NED vx, vy, vz) as a measurement of the cage-frame rates; gyro_std_rad_s,
+    dvl_std_m_s: the sensors' noise std (spec sheet); margin: the factor on them the filter
+    uses; max_age_s: older samples (at the frame time) are not used; cage_heading_rad: the
+    heading of the cage's x axis in NED (0: the cage faces north, as in the stub).
+    """
+
+    gyro: bool = False
+    dvl: bool = False
+    gyro_std_rad_s: float = 0.01
+    dvl_std_m_s: float = 0.01
+    margin: float = 1.5
+    max_age_s: float = 0.3
+    cage_heading_rad: float = 0.0
+
+
+@dataclass(frozen=True)
 class PerceptionSettings:
     """Everything the pipeline needs, loaded together by `load_perception`."""
 
@@ -244,6 +265,7 @@ class PerceptionSettings:
     noise: NoiseModel
     filter: FilterSettings
     interval: IntervalSettings
+    sensors: SensorSettings = SensorSettings()
 
 
 def load_camera(path: Path | str | None = None) -> CameraModel:
@@ -338,6 +360,7 @@ def load_perception(
     noise = _Table(path, data, f"noise.{marker.kind}")
     filt = _Table(path, data, "filter")
     interval = _Table(path, data, "interval")
+    sensors = _load_sensors(path, data)
     coefficients = tuple(
         noise.vector(name, 3, 0.0, 10.0) for name in ("x_m", "y_m", "z_m", "psi_rad")
     )
@@ -379,4 +402,29 @@ def load_perception(
             coverage=interval.number("coverage", 0.5, 1.0 - 1e-12),
             timeout_s=interval.number("timeout_s", 0.0, 60.0, None, True),
         ),
+        sensors=sensors,
+    )
+
+
+def _flag(table: _Table, key: str, default: bool) -> bool:
+    value = table.data.get(key, default)
+    if not isinstance(value, bool):
+        raise ConfigError(f"{table._where(key)} must be true or false, got {value!r}")
+    return value
+
+
+def _load_sensors(path: Path, data: dict[str, Any]) -> SensorSettings:
+    """[sensors] (optional: without it no rate sensor is fused)."""
+    if "sensors" not in data:
+        return SensorSettings()
+    table = _Table(path, data, "sensors")
+    default = SensorSettings()
+    return SensorSettings(
+        gyro=_flag(table, "gyro", default.gyro),
+        dvl=_flag(table, "dvl", default.dvl),
+        gyro_std_rad_s=table.number("gyro_std_rad_s", 0.0, 1.0, default.gyro_std_rad_s, True),
+        dvl_std_m_s=table.number("dvl_std_m_s", 0.0, 1.0, default.dvl_std_m_s, True),
+        margin=table.number("margin", 1.0, 10.0, default.margin),
+        max_age_s=table.number("max_age_s", 0.0, 5.0, default.max_age_s, True),
+        cage_heading_rad=math.radians(table.number("cage_heading_deg", -360.0, 360.0, 0.0)),
     )

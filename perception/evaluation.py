@@ -5,6 +5,11 @@ proportional approach controller from random starts 1.2-2.5 m in front of the op
 `evaluate` renders every control instant, runs the pipeline and compares the estimate with
 the truth: position / yaw errors and the empirical coverage of the observation interval
 (per state and joint, over the frames whose estimate is valid).
+With [sensors] gyro / dvl on, the autopilot's sensors are simulated too: per frame one gyro
+and one DVL sample, each taken a uniform 0-0.1 s before the frame (10 Hz streams of unknown
+phase), of the true state at that instant (the plant integrated from the previous control
+instant) plus Gaussian noise of the spec std (gyro on r; DVL on the body velocity u, v, w,
+then turned into NED as ArduSub reports it).
 """
 
 from __future__ import annotations
@@ -123,6 +128,70 @@ def _plant_simulate():
     raise ImportError("shield.plant's simulate() is not available")
 
 
+SENSOR_PERIOD_S = 0.1  # ArduSub's ATTITUDE / LOCAL_POSITION_NED streams at 10 Hz
+
+
+def simulated_rate_samples(
+    previous_state: np.ndarray,
+    command: np.ndarray,
+    frame_stamp: float,
+    dt: float,
+    vehicle,
+    sensors,
+    rng: np.random.Generator,
+) -> list:
+    """Gyro and DVL samples for the frame at frame_stamp [s], as (RateMeasurement, true state
+    (8,) at its time) in time order: each of the true state a uniform 0..SENSOR_PERIOD_S
+    before the frame (previous_state (8,) at frame_stamp - dt integrated under the held
+    command (4,)), plus spec noise."""
+    from perception.sensors import dvl_measurement, gyro_measurement
+
+    rk4_period, ops = _plant_rk4()
+    samples = []
+    for kind, enabled in (("gyro", sensors.gyro), ("dvl", sensors.dvl)):
+        if not enabled:
+            continue
+        lag = float(rng.uniform(0.0, min(SENSOR_PERIOD_S, dt)))
+        truth = np.asarray(
+            rk4_period(
+                [float(v) for v in previous_state],
+                [float(v) for v in command],
+                vehicle,
+                dt - lag,
+                2,
+                ops,
+            )
+        )
+        stamp = frame_stamp - lag
+        if kind == "gyro":
+            measured = gyro_measurement(
+                truth[7] + rng.normal(0.0, sensors.gyro_std_rad_s), stamp, frame_stamp, sensors
+            )
+        else:
+            u, v, w = truth[4:7] + rng.normal(0.0, sensors.dvl_std_m_s, 3)
+            c, s = math.cos(truth[3]), math.sin(truth[3])
+            # Cage rates (x', y') = R_z(psi) (u, v); NED = R_z(h) (x', y')
+            xr, yr = c * u - s * v, s * u + c * v
+            ch, sh = math.cos(sensors.cage_heading_rad), math.sin(sensors.cage_heading_rad)
+            ned = [ch * xr - sh * yr, sh * xr + ch * yr, w]
+            measured = dvl_measurement(ned, stamp, frame_stamp, sensors)
+        if not isinstance(measured, str):
+            samples.append((measured, truth))
+    return sorted(samples, key=lambda item: item[0].stamp)
+
+
+def _plant_rk4():
+    import importlib
+
+    for name in ("shield.plant.simulate", "shield.plant.rollout"):
+        try:
+            module = importlib.import_module(name)
+            return module.rk4_period, module.MATH_OPS
+        except (ImportError, AttributeError):
+            continue
+    raise ImportError("shield.plant's rk4_period is not available")
+
+
 @dataclass
 class EvaluationReport:
     frames: int = 0
@@ -134,6 +203,8 @@ class EvaluationReport:
     contained: list[np.ndarray] = field(default_factory=list)
     widths: list[np.ndarray] = field(default_factory=list)
     truth_x: list[float] = field(default_factory=list)
+    sensor_contained: list[np.ndarray] = field(default_factory=list)
+    sensor_widths: list[np.ndarray] = field(default_factory=list)
     target: float = 0.0
 
     def as_json(self) -> dict:
@@ -144,6 +215,11 @@ class EvaluationReport:
         }
         widths = np.array(self.widths) if self.widths else np.zeros((0, 8))
         near = np.array(self.truth_x) >= NEAR_X_M
+        sensor_inside = (
+            np.array(self.sensor_contained) if self.sensor_contained else np.zeros((0, 8), bool)
+        )
+        both = np.concatenate([inside, sensor_inside])
+        sensor_widths = np.array(self.sensor_widths) if self.sensor_widths else np.zeros((0, 8))
         return {
             "frames": self.frames,
             "detected": self.detected,
@@ -161,6 +237,19 @@ class EvaluationReport:
             "interval_width_median_near": _medians(widths[near] if len(widths) else widths),
             "interval_width_median_far": _medians(widths[~near] if len(widths) else widths),
             "near_means": f"x >= {NEAR_X_M} m (nose within ~0.8 m of the opening)",
+            "sensor_updates": {
+                "means": "estimates published at gyro / DVL samples between frames",
+                "estimates": len(sensor_inside),
+                "joint_coverage": (
+                    float(sensor_inside.all(axis=1).mean()) if len(sensor_inside) else None
+                ),
+                "per_state": {
+                    name: (float(sensor_inside[:, i].mean()) if len(sensor_inside) else None)
+                    for i, name in enumerate(STATE_NAMES)
+                },
+                "interval_width_median": _medians(sensor_widths),
+            },
+            "joint_coverage_all_estimates": (float(both.all(axis=1).mean()) if len(both) else None),
         }
 
 
@@ -190,9 +279,12 @@ def evaluate(
 ) -> EvaluationReport:
     """Render `frames` frames along docking runs and score the pipeline against the truth."""
     from perception.pipeline import Perception
+    from shield.plant import load_vehicle
     from sim_stub.camera import render
 
     rng = np.random.default_rng(seed)
+    sensor_rng = np.random.default_rng([seed, 1])
+    truth_vehicle = perturbed_vehicle(load_vehicle(), mismatch)
     dt = 1.0 / settings.camera.fps
     n_runs = max(1, math.ceil(frames / steps_per_run))
     trajectories, commands = docking_trajectories(
@@ -208,7 +300,25 @@ def evaluate(
             image, _ = render(truth_state, settings.camera, settings.marker, rng, effects)
             # The command held over the period that ended at this frame.
             command = commands[run, k - 1] if k > 0 else None
-            result = perception.process(image, k * dt, command)
+            samples = []
+            if k > 0:
+                samples = simulated_rate_samples(
+                    trajectories[run, k - 1],
+                    commands[run, k - 1],
+                    k * dt,
+                    dt,
+                    truth_vehicle,
+                    settings.sensors,
+                    sensor_rng,
+                )
+            rates = [measured for measured, _ in samples]
+            # Between frames the node publishes an estimate at each sample as it arrives.
+            for i, (_, sample_truth) in enumerate(samples):
+                extended = perception.extend(rates[: i + 1], command)
+                if extended is not None and extended.valid:
+                    report.sensor_contained.append(extended.contains(sample_truth))
+                    report.sensor_widths.append(extended.upper - extended.lower)
+            result = perception.process(image, k * dt, command, rates)
             report.frames += 1
             if result.measurement is not None:
                 report.detected += 1

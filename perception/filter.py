@@ -10,6 +10,9 @@ is known ([filter] process_model = "vehicle_model"): the plant model itself (an 
 Kalman prediction, perception.process_model) with the smaller model-mismatch noise
 model_accel_std.
 Measurement: z = (x, y, z, psi) = H s + n, H = [I 0], n ~ N(0, R(range, viewing angle)).
+Rate sensors (perception.sensors: gyro psi', DVL x', y', z') taken between two frames are
+fused at their own sample times before the frame (predict to the sample, update, predict on);
+they are not used to initialise the filter nor right after a gap.
 Innovations are gated by a chi-square test (4 dof); a run of gated detections restarts the
 filter from the newest measurement (the old estimate was wrong, not the new ones).
 After a gap without measurements (the marker was lost for longer than `gap_s`) the prior is
@@ -20,17 +23,21 @@ position. After `timeout_s` the filter restarts from the new measurement.
 
 from __future__ import annotations
 
+import logging
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from perception.config import FilterSettings
+from perception.sensors import RateMeasurement
 
 __all__ = ["DockingKalman", "FilterSnapshot", "transition", "process_noise", "wrap_angle"]
 
 N_FILTER = 8
 N_MEAS = 4
+log = logging.getLogger(__name__)
 
 
 def wrap_angle(angle: float) -> float:
@@ -104,8 +111,13 @@ class DockingKalman:
             np.array([*settings.max_accel_m_s2, settings.max_yaw_accel_rad_s2]) / k
         )
         self._gate = float(chi2.ppf(settings.gate_probability, N_MEAS))
+        self._rate_gate = {m: float(chi2.ppf(settings.gate_probability, m)) for m in (1, 2, 3)}
+        self.rate_updates = 0
+        self.rate_rejections = 0
         self._rejections = 0
         self.snapshot: FilterSnapshot | None = None
+        # The posterior carried past the last frame by rate samples alone (see extend).
+        self.extended: FilterSnapshot | None = None
 
     @property
     def initialised(self) -> bool:
@@ -114,6 +126,7 @@ class DockingKalman:
     def reset(self) -> None:
         """Forget the estimate (the next measurement initialises the filter)."""
         self.snapshot = None
+        self.extended = None
         self._rejections = 0
 
     def _initialise(self, z: np.ndarray, r: np.ndarray, stamp: float) -> None:
@@ -124,6 +137,7 @@ class DockingKalman:
         self._kf.P = np.diag(np.concatenate([np.diag(r), rate_var]))
         self._rejections = 0
         self.snapshot = FilterSnapshot(self._kf.x.ravel().copy(), self._kf.P.copy(), stamp, 1)
+        self.extended = None
 
     def _predict_model(self, command: np.ndarray, h: float, substeps: int) -> None:
         """Extended-Kalman prediction through the vehicle model, `substeps` steps of h [s]."""
@@ -137,6 +151,94 @@ class DockingKalman:
             # x = g(x, command) ;  P = G P G' + Q
             kf.x = model_step(mean, command, h, self.vehicle).reshape(N_FILTER, 1)
             kf.P = g @ kf.P @ g.T + q
+
+    def _predict(self, dt: float, command: np.ndarray | None) -> None:
+        """Predict kf.x, kf.P over dt [s] in sub-steps of at most step_s: the vehicle model
+        when the command is given, else constant velocity."""
+        if dt <= 0.0:
+            return
+        # Over one long step the piecewise-constant acceleration would tie velocity to
+        # position rigidly (a dropped frame or two): sub-steps.
+        substeps = max(1, math.ceil(dt / self.step_s - 1e-9))
+        h = dt / substeps
+        if command is not None:
+            self._predict_model(command, h, substeps)
+            return
+        kf = self._kf
+        kf.F = transition(h)
+        kf.Q = process_noise(h, self._accel_std)
+        for _ in range(substeps):
+            # x = F x ;  P = F P F' + Q
+            kf.predict()
+
+    def _update_rates(self, sample: RateMeasurement) -> None:
+        """Kalman update with a linear rate measurement z = s[indices] + n (gated: an outlier
+        is logged and dropped)."""
+        kf = self._kf
+        idx = list(sample.indices)
+        h = np.zeros((len(idx), N_FILTER))
+        h[np.arange(len(idx)), idx] = 1.0
+        r = np.diag(np.asarray(sample.sigma, dtype=np.float64) ** 2)
+        innovation = np.asarray(sample.value, dtype=np.float64) - kf.x.ravel()[idx]
+        # S = H P H' + R ;  d^2 = y' S^-1 y ;  K = P H' S^-1 ;  x += K y
+        s_matrix = h @ kf.P @ h.T + r
+        distance2 = float(innovation @ np.linalg.solve(s_matrix, innovation))
+        if distance2 > self._rate_gate[len(idx)]:
+            self.rate_rejections += 1
+            log.warning("%s sample gated: d^2 = %.1f", sample.source, distance2)
+            return
+        gain = np.linalg.solve(s_matrix, h @ kf.P).T
+        kf.x = kf.x + gain @ innovation.reshape(-1, 1)
+        # Joseph form: P = (I - K H) P (I - K H)' + K R K'
+        i_kh = np.eye(N_FILTER) - gain @ h
+        kf.P = i_kh @ kf.P @ i_kh.T + gain @ r @ gain.T
+        self.rate_updates += 1
+
+    def extend(
+        self, rates: Sequence[RateMeasurement], command: np.ndarray | None = None
+    ) -> FilterSnapshot | None:
+        """The last frame's posterior carried forward by the rate samples taken after it.
+
+        From `snapshot` (time t_u), the samples with t_u < stamp <= t_u + gap_s are fused in
+        time order (vehicle-model prediction with `command` while within one frame period,
+        else constant velocity); the result, at the newest sample's time, is kept in
+        `extended` and returned (None when no sample qualifies). `snapshot` itself is left
+        as it is: the next frame starts from it again and re-fuses the same samples, so
+        nothing is counted twice and a frame arriving after a later sample is still in order.
+        """
+        if self.snapshot is None:
+            return None
+        start = self.snapshot.stamp
+        usable = sorted(
+            (item for item in rates if start < item.stamp <= start + self.gap_s),
+            key=lambda item: item.stamp,
+        )
+        if not usable:
+            return None
+        kf = self._kf
+        kf.x = self.snapshot.mean.reshape(N_FILTER, 1).copy()
+        kf.P = self.snapshot.covariance.copy()
+        if command is not None and self.vehicle is not None:
+            command = np.asarray(command, dtype=np.float64)
+        else:
+            command = None
+        now = start
+        for sample in usable:
+            within_period = sample.stamp - start <= 1.5 * self.step_s
+            self._predict(sample.stamp - now, command if within_period else None)
+            now = sample.stamp
+            self._update_rates(sample)
+        kf.x[3, 0] = wrap_angle(kf.x[3, 0])
+        covariance = 0.5 * (kf.P + kf.P.T)
+        self.extended = FilterSnapshot(kf.x.ravel().copy(), covariance, now, self.snapshot.updates)
+        return self.extended
+
+    def latest(self) -> FilterSnapshot | None:
+        """The newest posterior: `extended` when it is past `snapshot`, else `snapshot`."""
+        extended, snapshot = self.extended, self.snapshot
+        if extended is not None and snapshot is not None and extended.stamp > snapshot.stamp:
+            return extended
+        return snapshot
 
     def _worst_case_prior(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """Prior after a lost-marker gap of dt [s]: the published box as k-sigma bounds.
@@ -156,7 +258,12 @@ class DockingKalman:
         return mean.reshape(N_FILTER, 1), np.diag(std**2)
 
     def update(
-        self, z: np.ndarray, sigma: np.ndarray, stamp: float, command: np.ndarray | None = None
+        self,
+        z: np.ndarray,
+        sigma: np.ndarray,
+        stamp: float,
+        command: np.ndarray | None = None,
+        rates: Sequence[RateMeasurement] = (),
     ) -> str | None:
         """Fuse measurement z (4,) with std sigma (4,) taken at `stamp` [s].
 
@@ -164,6 +271,8 @@ class DockingKalman:
         given, and the last update is one frame period back): the prediction then runs the
         vehicle model (perception.process_model) with the smaller model-mismatch noise;
         otherwise constant velocity.
+        rates: gyro / DVL samples (perception.sensors); those taken after the last update and
+        at or before `stamp` are fused first, each at its own time (not after a gap).
         Returns None when fused (or used to initialise), else the reason it was gated out.
         """
         z = np.asarray(z, dtype=np.float64).reshape(N_MEAS).copy()
@@ -183,20 +292,21 @@ class DockingKalman:
         else:
             kf.x = self.snapshot.mean.reshape(N_FILTER, 1).copy()
             kf.P = self.snapshot.covariance.copy()
-            # Predict in sub-steps of at most step_s (a dropped frame or two): over one long
-            # step the piecewise-constant acceleration would tie velocity to position rigidly.
-            substeps = max(1, math.ceil(dt / self.step_s - 1e-9))
-            h = dt / substeps
             # The model needs the command of every period it spans: only one period is known.
             one_period = 0.0 < dt <= 1.5 * self.step_s
-            if command is not None and self.vehicle is not None and one_period:
-                self._predict_model(np.asarray(command, dtype=np.float64), h, substeps)
-            else:
-                kf.F = transition(h)
-                kf.Q = process_noise(h, self._accel_std)
-                for _ in range(substeps):
-                    # x = F x ;  P = F P F' + Q
-                    kf.predict()
+            use_model = command is not None and self.vehicle is not None and one_period
+            if use_model:
+                command = np.asarray(command, dtype=np.float64)
+            # Rate samples (gyro, DVL) taken since the last update, fused in time order at
+            # their own times: predict to each, update, and on to the frame.
+            now = self.snapshot.stamp
+            for sample in sorted(rates, key=lambda item: item.stamp):
+                if not now < sample.stamp <= stamp:
+                    continue
+                self._predict(sample.stamp - now, command if use_model else None)
+                now = sample.stamp
+                self._update_rates(sample)
+            self._predict(stamp - now, command if use_model else None)
         # Yaw innovation on the circle: bring z_psi within pi of the prediction.
         z[3] = kf.x[3, 0] + wrap_angle(z[3] - kf.x[3, 0])
         innovation = z - (kf.H @ kf.x).ravel()
@@ -217,4 +327,5 @@ class DockingKalman:
         self.snapshot = FilterSnapshot(
             kf.x.ravel().copy(), covariance, stamp, self.snapshot.updates + 1
         )
+        self.extended = None
         return None

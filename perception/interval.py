@@ -148,13 +148,20 @@ def observation_interval(
     stamp: float,
     filter_settings: FilterSettings,
     interval_settings: IntervalSettings,
+    detection_stamp: float | None = None,
 ) -> Estimate:
-    """The estimate and its box at time `stamp` [s] from the last posterior (see module doc)."""
+    """The estimate and its box at time `stamp` [s] from the last posterior (see module doc).
+
+    detection_stamp: time [s] of the last fused detection when the posterior is newer (it
+    was carried on by rate sensors, DockingKalman.extend); age_s and the timeout count from
+    it. None: the posterior's own time.
+    """
     if snapshot is None:
         return invalid_estimate("no marker detected yet")
     dt = stamp - snapshot.stamp
     if not (math.isfinite(dt) and dt >= 0.0):
         return invalid_estimate(f"query time {stamp} is before the last update", 0.0)
+    age = dt if detection_stamp is None else stamp - detection_stamp
     k = bonferroni_k(interval_settings.coverage)
     f = transition(dt)
     accel = np.array([*filter_settings.max_accel_m_s2, filter_settings.max_yaw_accel_rad_s2])
@@ -191,8 +198,8 @@ def observation_interval(
     # at most a few units, so 1e-12 * (1 + |bound|) covers them with room to spare.
     lower = lower - ROUNDING_SLACK * (1.0 + np.abs(lower))
     upper = upper + ROUNDING_SLACK * (1.0 + np.abs(upper))
-    valid = dt <= interval_settings.timeout_s
+    valid = age <= interval_settings.timeout_s
     reason = (
-        "" if valid else f"marker lost for {dt:.2f} s > timeout {interval_settings.timeout_s} s"
+        "" if valid else f"marker lost for {age:.2f} s > timeout {interval_settings.timeout_s} s"
     )
-    return Estimate(body_mean, covariance, lower, upper, valid, float(dt), reason)
+    return Estimate(body_mean, covariance, lower, upper, valid, float(max(age, 0.0)), reason)

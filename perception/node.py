@@ -7,12 +7,18 @@ node keeps publishing the carried-forward estimate at the camera rate (the box w
 flagged invalid past the timeout), so the shield never acts on a silently stale interval.
 Bad frames give an invalid estimate and a logged reason; the node carries on. With
 [filter] process_model = "vehicle_model" the prediction uses the latest approved command
-(rov/<vehicle>/shield/command) when it is fresh.
+(rov/<vehicle>/shield/command) when it is fresh. With [sensors] gyro / dvl the node also
+reads rov/<vehicle>/driver/telemetry: each new gyro / DVL sample (checked by
+perception.sensors: stale > max_age_s or non-finite samples are refused, logged) goes into a
+short buffer; the filter fuses the buffered samples taken since the last frame at their own
+times, and the node publishes one more estimate at each new sample (stamped with its time),
+so the rate bounds are those of the sensors, not of the frame-to-sample lag.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import time
 from pathlib import Path
 
@@ -22,6 +28,8 @@ from perception.interval import Estimate
 __all__ = [
     "COMMAND_FRESH_S",
     "POLL_S",
+    "NodeCore",
+    "RateBuffer",
     "applied_command",
     "load_node_settings",
     "main",
@@ -60,6 +68,45 @@ def applied_command(commands, now: float):
     return got.message.as_tuple()
 
 
+class RateBuffer:
+    """The latest gyro / DVL samples from driver telemetry (a few frame periods' worth),
+    without repeats (the driver re-reports a sample until a newer one arrives)."""
+
+    def __init__(self, settings, capacity: int = 12) -> None:
+        from collections import deque
+
+        self.settings = settings
+        self.samples = deque(maxlen=capacity)
+        self.accepted = 0
+        self.refused = 0
+        self._last_reason = ""
+
+    def add(self, telemetry, now: float) -> bool:
+        """Take the samples of one Telemetry received at `now` [s]; True when any is new."""
+        from perception.sensors import telemetry_samples
+
+        samples, refused = telemetry_samples(telemetry, now, self.settings)
+        for reason in refused:
+            self.refused += 1
+            if reason != self._last_reason:  # log each new reason once, not at 10 Hz
+                log.warning("rate sample refused: %s", reason)
+            self._last_reason = reason
+        new = False
+        for sample in samples:
+            seen = any(
+                old.source == sample.source and abs(old.stamp - sample.stamp) < 1e-6
+                for old in self.samples
+            )
+            if not seen:
+                self.samples.append(sample)
+                self.accepted += 1
+                new = True
+        return new
+
+    def as_list(self) -> list:
+        return list(self.samples)
+
+
 def to_message(estimate: Estimate, stamp: float, seq: int):
     """bus.messages.StateEstimate from an Estimate."""
     from bus.messages import StateEstimate
@@ -76,62 +123,126 @@ def to_message(estimate: Estimate, stamp: float, seq: int):
     )
 
 
+class NodeCore:
+    """The node's logic without the bus (tests drive it directly): frames, telemetry and the
+    approved command in, the estimates to publish out."""
+
+    def __init__(self, settings, now: float) -> None:
+        from perception.pipeline import Perception
+
+        self.settings = settings
+        self.pipeline = Perception(settings)
+        self.rates = RateBuffer(settings.sensors)
+        self.frame_period = 1.0 / settings.camera.fps
+        self.last_publish = now
+        self.last_stamp = -math.inf
+        self.counts = {
+            "frames": 0,
+            "bad_frames": 0,
+            "detections": 0,
+            "estimates": 0,
+            "rate_samples": 0,
+            "rate_refused": 0,
+        }
+
+    def restart(self) -> None:
+        """A mission start: forget the estimate (the vehicle may have been moved)."""
+        from perception.pipeline import Perception
+
+        self.pipeline = Perception(self.settings)
+
+    def step(self, now: float, frame=None, telemetry=None, command=None) -> list:
+        """One poll at monotonic `now` [s] with the new Frame / Telemetry messages (None when
+        none arrived) and the applied command ((4,) or None): the (Estimate, stamp) pairs to
+        publish, in order."""
+        from perception.frames import decode_frame
+
+        new_sample = False
+        if telemetry is not None:
+            new_sample = self.rates.add(telemetry, now)
+            self.counts["rate_samples"] = self.rates.accepted
+            self.counts["rate_refused"] = self.rates.refused
+        published = []
+        if frame is not None:
+            self.counts["frames"] += 1
+            gray, reason = decode_frame(
+                frame.width, frame.height, frame.encoding, frame.data, self.settings.camera
+            )
+            if gray is None:
+                result = self.pipeline.reject(reason, frame.stamp)
+            else:
+                result = self.pipeline.process(gray, frame.stamp, command, self.rates.as_list())
+            if not result.frame_ok:
+                self.counts["bad_frames"] += 1
+            self.counts["detections"] += result.measurement is not None
+            published.append((result.estimate, frame.stamp))
+            new_sample = True  # samples taken after this frame extend its posterior
+        if new_sample:
+            # The estimate at the newest gyro / DVL sample after the last frame.
+            extended = self.pipeline.extend(self.rates.as_list(), command)
+            stamp = self.pipeline.filter.extended.stamp if extended is not None else None
+            if stamp is not None and stamp > self.last_stamp:
+                published.append((extended, stamp))
+        if not published and now - self.last_publish >= 2.0 * self.frame_period:
+            # Nothing new for two frame periods: carry the estimate forward, widening.
+            published.append((self.pipeline.estimate_at(now), now))
+        for _, stamp in published:
+            self.last_publish, self.last_stamp = now, max(self.last_stamp, stamp)
+            self.counts["estimates"] += 1
+        return published
+
+
 def main(config) -> int:
     """Run the perception node until SIGTERM/SIGINT (config: bus.node.NodeConfig)."""
     from bus import keys
     from bus.config import ConfigError as BusConfigError
-    from bus.messages import Command, Frame, StateEstimate
+    from bus.messages import Command, Frame, MissionEvent, StateEstimate, Telemetry
     from bus.node import run_node
     from perception.config import ConfigError
-    from perception.frames import decode_frame
-    from perception.pipeline import Perception
 
     try:
         settings = load_node_settings(config.config_path)
     except ConfigError as error:
         # `rovshield node` reports bus.config.ConfigError as bad input (exit 2).
         raise BusConfigError(str(error)) from error
-    pipeline = Perception(settings)
-    frame_period = 1.0 / settings.camera.fps
-    counts = {"frames": 0, "bad_frames": 0, "detections": 0, "estimates": 0}
+    core = NodeCore(settings, time.monotonic())
     with run_node(config) as node:
         estimates = node.publisher(keys.PERCEPTION_ESTIMATE, StateEstimate)
         frames = node.subscriber(keys.CAMERA_FRAME, Frame)
         # The approved command (what the driver sends): the vehicle-model prediction uses it.
         commands = node.subscriber(keys.SHIELD_COMMAND, Command)
-        last_received = None
-        last_publish = time.monotonic()
+        # A mission start may move the vehicle at once (the demo's stub teleports it): the
+        # filter restarts, so no interval straddles the jump (invalid until it re-converges).
+        missions = node.subscriber(keys.MISSION, MissionEvent)
+        # The autopilot's gyro / DVL samples ([sensors]; perception.sensors).
+        telemetry = node.subscriber(keys.DRIVER_TELEMETRY, Telemetry)
+        last = {"mission": None, "frame": None, "telemetry": None}
+
+        def fresh(name: str, subscriber):
+            got = subscriber.latest()
+            if got is None or got.received == last[name]:
+                return None
+            last[name] = got.received
+            return got.message
+
         while node.sleep(POLL_S):
             node.tick()
-            got = frames.latest()
+            mission = fresh("mission", missions)
+            if mission is not None and mission.event == "start":
+                core.restart()
             now = time.monotonic()
-            if got is not None and got.received != last_received:
-                last_received = got.received
-                frame = got.message
-                counts["frames"] += 1
-                gray, reason = decode_frame(
-                    frame.width, frame.height, frame.encoding, frame.data, settings.camera
-                )
-                if gray is None:
-                    result = pipeline.reject(reason, frame.stamp)
+            published = core.step(
+                now,
+                frame=fresh("frame", frames),
+                telemetry=fresh("telemetry", telemetry),
+                command=applied_command(commands, now),
+            )
+            for estimate, stamp in published:
+                estimates.put(to_message(estimate, stamp, estimates.next_seq()))
+                node.metrics.update({name: float(value) for name, value in core.counts.items()})
+                node.metrics["age_s"] = min(float(estimate.age_s), 1e9)
+                if estimate.valid:
+                    node.set_status("ok", "")
                 else:
-                    result = pipeline.process(gray, frame.stamp, applied_command(commands, now))
-                if not result.frame_ok:
-                    counts["bad_frames"] += 1
-                counts["detections"] += result.measurement is not None
-                estimate, stamp = result.estimate, frame.stamp
-            elif now - last_publish >= 2.0 * frame_period:
-                # No frame for two periods: carry the estimate forward, widening.
-                estimate, stamp = pipeline.estimate_at(now), now
-            else:
-                continue
-            estimates.put(to_message(estimate, stamp, estimates.next_seq()))
-            last_publish = now
-            counts["estimates"] += 1
-            node.metrics.update({name: float(value) for name, value in counts.items()})
-            node.metrics["age_s"] = min(float(estimate.age_s), 1e9)
-            if estimate.valid:
-                node.set_status("ok", "")
-            else:
-                node.set_status("warn", estimate.reason)
+                    node.set_status("warn", estimate.reason)
     return 0

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -26,6 +27,7 @@ from perception.interval import (
     observation_interval,
 )
 from perception.pose import PoseMeasurement, estimate_pose
+from perception.sensors import RateMeasurement
 
 __all__ = ["FrameResult", "Perception"]
 
@@ -68,15 +70,47 @@ class Perception:
         self._last_stamp = -math.inf
 
     def estimate_at(self, stamp: float) -> Estimate:
-        """The current estimate carried to `stamp` [s] without a new frame."""
+        """The current estimate carried to `stamp` [s] without a new frame (from the newest
+        posterior: the last frame's, or its extension by rate samples)."""
         s = self.settings
-        return observation_interval(self.filter.snapshot, stamp, s.filter, s.interval)
+        latest = self.filter.latest()
+        if latest is None or self.filter.snapshot is None or stamp < latest.stamp:
+            return observation_interval(self.filter.snapshot, stamp, s.filter, s.interval)
+        detection = self.filter.snapshot.stamp
+        return observation_interval(latest, stamp, s.filter, s.interval, detection)
 
-    def process(self, image: Any, stamp: float, command: Any = None) -> FrameResult:
+    def extend(self, rates: Sequence[RateMeasurement], command: Any = None) -> Estimate | None:
+        """The estimate at the newest rate sample taken after the last frame (gyro, DVL),
+        fused onto that frame's posterior (DockingKalman.extend); None when there is none.
+        command: the command applied since that frame, when known."""
+        if command is not None:
+            command = np.asarray(command, dtype=np.float64).reshape(-1)
+            if command.shape != (4,) or not np.all(np.isfinite(command)):
+                command = None
+            else:
+                command = np.clip(command, -1.0, 1.0)
+        try:
+            extended = self.filter.extend(rates, command)
+        except Exception:  # noqa: BLE001 - a sensor sample must never take the node down
+            log.exception("rate-sensor update failed")
+            return None
+        if extended is None:
+            return None
+        return self.estimate_at(extended.stamp)
+
+    def process(
+        self,
+        image: Any,
+        stamp: float,
+        command: Any = None,
+        rates: Sequence[RateMeasurement] = (),
+    ) -> FrameResult:
         """Run one frame taken at monotonic time `stamp` [s].
 
         command: the (surge, sway, heave, yaw) command applied since the previous frame, when
         known (used by the "vehicle_model" process model; ignored when non-finite).
+        rates: gyro / DVL samples (perception.sensors, already checked); the filter fuses
+        those taken since its last update, at their own times.
         """
         if not (isinstance(stamp, int | float) and math.isfinite(stamp)):
             return self.reject(f"frame time stamp {stamp!r} is not a finite number", None)
@@ -95,14 +129,18 @@ class Perception:
             else:
                 command = np.clip(command, -1.0, 1.0)
         try:
-            return self.process_gray(gray, float(stamp), command)
+            return self.process_gray(gray, float(stamp), command, rates)
         except Exception as error:  # noqa: BLE001 - a frame must never take the node down
             # OpenCV or linear-algebra breakdowns on a strange frame: drop the frame, loudly.
             log.exception("frame processing failed")
             return self.reject(f"processing failed: {type(error).__name__}: {error}", stamp)
 
     def process_gray(
-        self, gray: np.ndarray, stamp: float, command: np.ndarray | None = None
+        self,
+        gray: np.ndarray,
+        stamp: float,
+        command: np.ndarray | None = None,
+        rates: Sequence[RateMeasurement] = (),
     ) -> FrameResult:
         """Run a validated grayscale frame (see perception.frames)."""
         s = self.settings
@@ -113,7 +151,7 @@ class Perception:
         if isinstance(measurement, str):
             return FrameResult(self.estimate_at(stamp), True, True, None, measurement)
         sigma = s.noise.sigma(measurement.range_m, measurement.view_angle_rad)
-        gated = self.filter.update(measurement.pose, sigma, stamp, command)
+        gated = self.filter.update(measurement.pose, sigma, stamp, command, rates)
         if gated is not None:
             return FrameResult(self.estimate_at(stamp), True, True, None, gated)
         return FrameResult(self.estimate_at(stamp), True, True, measurement, "")

@@ -61,8 +61,11 @@ class TelemetryBuilder:
         yaw = self._noisy(self.sim.state[3], self.settings.noise_yaw_rad)
         return math.atan2(math.sin(yaw), math.cos(yaw))
 
-    def _ned_velocity(self) -> tuple[float, float, float]:
+    def _ned_velocity(self, dvl_std: float = 0.0) -> tuple[float, float, float]:
+        """The velocity in NED; dvl_std: Gaussian noise std on each body axis (a DVL measures
+        u, v, w; ArduSub turns them into NED)."""
         _, _, _, psi, u, v, w, _ = self.sim.state
+        u, v, w = (self._noisy(value, dvl_std) for value in (u, v, w))
         # (vx, vy) = R(psi) (u, v): body velocity into the cage frame (= NED)
         return (u * math.cos(psi) - v * math.sin(psi), u * math.sin(psi) + v * math.cos(psi), w)
 
@@ -88,13 +91,14 @@ class TelemetryBuilder:
         )
 
     def attitude(self) -> Any:
-        r = self.sim.state[7]
+        # yawspeed: the gyro's body z rate (= r, roll and pitch held at zero), with its noise.
+        r = self._noisy(self.sim.state[7], self.settings.noise_yaw_rate_rad_s)
         return self.mav.attitude_encode(self.boot_ms(), 0.0, 0.0, self._yaw(), 0.0, 0.0, r)
 
     def local_position(self) -> Any:
         x, y, z = self.sim.state[:3]
         std = self.settings.noise_position_m
-        vx, vy, vz = self._ned_velocity()
+        vx, vy, vz = self._ned_velocity(self.settings.noise_velocity_m_s)
         return self.mav.local_position_ned_encode(
             self.boot_ms(),
             self._noisy(x, std),

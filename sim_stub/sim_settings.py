@@ -43,6 +43,8 @@ class SimSettings:
     noise_position_m: float = 0.0
     noise_depth_m: float = 0.0
     noise_yaw_rad: float = 0.0
+    noise_yaw_rate_rad_s: float = 0.0
+    noise_velocity_m_s: float = 0.0
     telemetry_default_hz: dict[str, float] = field(default_factory=dict)
 
     def with_overrides(self, **changes: object) -> SimSettings:
@@ -68,6 +70,15 @@ def load_sim_settings(path: str | Path | None = None) -> SimSettings:
     if key_file:
         resolved = Path(key_file).expanduser()
         key_path = str(resolved if resolved.is_absolute() else cfg.path.parent / resolved)
+
+    def optional_number(key: str, lo: float, hi: float, default: float) -> float:
+        # Keys added later (the rate sensors' noise) may be absent from older files.
+        section, name = key.split(".")
+        table = cfg.raw(section)
+        if not isinstance(table, dict) or name not in table:
+            return default
+        return cfg.number(key, lo=lo, hi=hi)
+
     rates_raw = cfg.raw("telemetry_default_hz")
     if not isinstance(rates_raw, dict):
         raise cfg.error("telemetry_default_hz", "must be a table of MESSAGE_NAME = rate_hz")
@@ -103,6 +114,8 @@ def load_sim_settings(path: str | Path | None = None) -> SimSettings:
         noise_position_m=cfg.number("noise.position_m", lo=0.0, hi=1.0),
         noise_depth_m=cfg.number("noise.depth_m", lo=0.0, hi=1.0),
         noise_yaw_rad=cfg.number("noise.yaw_rad", lo=0.0, hi=1.0),
+        noise_yaw_rate_rad_s=optional_number("noise.yaw_rate_rad_s", 0.0, 1.0, 0.0),
+        noise_velocity_m_s=optional_number("noise.velocity_m_s", 0.0, 1.0, 0.0),
         telemetry_default_hz={
             name: cfg.number(f"telemetry_default_hz.{name}", lo=0.0, hi=100.0) for name in rates_raw
         },

@@ -84,6 +84,35 @@ def test_json_summary_report_and_resume(tmp_path, capsys):
     assert json.loads((out / "summary.json").read_text())["cells_cached"] == 120
 
 
+def test_grid_cells_from_the_command_line(tmp_path, capsys):
+    paths, _ = _log_set(tmp_path, n_files=1, per_file=60)
+    out = tmp_path / "grid"
+    argv = [
+        "reliability",
+        str(paths[0]),
+        "--out",
+        str(out),
+        "--grid",
+        "6",
+        "--system",
+        REFERENCE,
+        "--executor",
+        "serial",
+        "--mc-samples",
+        "500",
+        "--bootstrap",
+        "30",
+        "--no-progress",
+        "--json",
+    ]
+    assert main(argv) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["cells"] == 36  # only x and y vary in these logs: 6 x 6
+    assert summary["pfd_upper"] >= summary["pfd"] >= summary["mc_pfd"] - 0.05
+    details = json.loads((out / "summary.json").read_text())
+    assert details["cell_status"]["verified"] > 0 and details["uncovered_mass"] < 0.01
+
+
 @pytest.mark.parametrize(
     "extra, message",
     [

@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy import stats
 
 from shield.reliability.assess import AssessmentSettings, assess_samples
@@ -143,3 +145,18 @@ def test_kl_of_gaussians_and_convergence():
     assert [pt.n_samples for pt in points] == [100, 150, 200, 250, 300, 350, 400]
     assert points[-1].kl < points[0].kl
     assert all(pt.kl > -4 * pt.stderr for pt in points)
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.floats(-0.4, 0.4), st.floats(0.005, 0.2), st.integers(0, 3))
+def test_interval_pfd_never_undercuts_the_true_pfd(threshold, radius, split):
+    x = _missions(60, seed=11)
+    profile = fit_profile(x)
+    cells = radius_cells(x, radius)
+    fn = VerifyCells(ThresholdSystem(threshold).verifier, split_budget=1 + 2 * split)
+    est = estimate_pfd(
+        profile, cells, fn(cells.lo, cells.hi), x, settings=EstimateSettings(bootstrap=0)
+    )
+    assert est.pfd >= true_pfd(profile, threshold)
+    total = est.verified_mass + est.failing_mass + est.uncovered_mass
+    assert total == pytest.approx(1.0, abs=1e-9)

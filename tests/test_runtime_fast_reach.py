@@ -265,3 +265,21 @@ def test_safe_set_property_batched_check_agrees_with_the_per_piece_check() -> No
         SafeSetProperty(batched).margin_violated(times, states, np.zeros(3, int)),
         SafeSetProperty(OneByOne()).margin_violated(times, states, np.zeros(3, int)),
     )
+
+
+def test_split_box_pieces_cover_the_box_and_candidates_need_every_piece() -> None:
+    from shield.runtime.decision import split_box
+
+    lo, hi = np.zeros(8), np.arange(1.0, 9.0)
+    piece_lo, piece_hi = split_box(lo, hi, (3, 7))
+    assert piece_lo.shape == (4, 8)
+    points = np.random.default_rng(4).uniform(lo, hi, size=(2000, 8))
+    inside = np.all((points[:, None] >= piece_lo) & (points[:, None] <= piece_hi), axis=2)
+    assert np.all(inside.any(axis=1))  # every point of the box lies in some piece
+    np.testing.assert_allclose(np.prod(piece_hi - piece_lo, axis=1).sum(), np.prod(hi - lo))
+    # with pieces, the shield still verifies a far-away back-off and reports one hull per step
+    shield = Shield(dataclasses.replace(load_shield_settings(), split_dims=(3,)))
+    centre = np.array([-1.6, 0.25, 0.05, 0.15, 0.25, 0.0, 0.0, 0.05])
+    first, fallbacks = shield.check_candidates(centre - HALF, centre + HALF, None)
+    assert first is None and fallbacks[0][2].verified
+    assert fallbacks[0][2].lower.shape == (10, 8)

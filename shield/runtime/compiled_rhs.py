@@ -139,13 +139,12 @@ class _Combination:
     def apply(self, c: np.ndarray, g: np.ndarray, r: np.ndarray, mag: np.ndarray):
         """Forms (K, B) of the rows from node forms c (N, B), g (N, B, W), r (N, B);
         mag (N, B) >= |c| + sum |g| + r of each node."""
+        n, batch, width = g.shape
         new_c = self.coeff @ c + self.const[:, None]
-        new_g = np.tensordot(self.coeff, g, axes=1)
-        abs_c, abs_g = np.abs(c), np.abs(g).sum(axis=-1)
+        new_g = (self.coeff @ g.reshape(n, batch * width)).reshape(-1, batch, width)
+        # rounding of the products and sums: |A| mag bounds every term's magnitude
         rounding_error = rounding.accumulated_error(
-            self.abs_coeff @ (abs_c + abs_g) + np.abs(self.const)[:, None],
-            self.terms,
-            g.shape[-1] + 1,
+            self.abs_coeff @ mag + np.abs(self.const)[:, None], self.terms, width + 1
         )
         new_r = rounding.sum_up(
             rounding.inflate_nonneg(self.abs_coeff @ r, self.terms),

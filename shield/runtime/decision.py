@@ -26,7 +26,7 @@ import numpy as np
 from bus.messages import Command, ShieldDecision, StateEstimate
 from shield.runtime.settings import ShieldSettings
 
-__all__ = ["DecisionInput", "Shield", "held_command_network"]
+__all__ = ["DecisionInput", "Shield", "held_command_network", "split_box"]
 
 NEUTRAL = np.zeros(4)
 _NO_BOXES = np.zeros((0, 8))
@@ -39,6 +39,20 @@ class DecisionInput:
     estimate: StateEstimate | None
     proposal: Command | None
     now: float
+
+
+def split_box(
+    lo: np.ndarray, hi: np.ndarray, dims: tuple[int, ...]
+) -> tuple[np.ndarray, np.ndarray]:
+    """The box (n,) bisected along each of `dims`: (2^len(dims), n) pieces covering it."""
+    piece_lo, piece_hi = np.asarray(lo, float)[None], np.asarray(hi, float)[None]
+    for d in dims:
+        mid = 0.5 * (piece_lo[:, d] + piece_hi[:, d])
+        lower_hi, upper_lo = piece_hi.copy(), piece_lo.copy()
+        lower_hi[:, d], upper_lo[:, d] = mid, mid  # the halves share `mid`: nothing is lost
+        piece_lo = np.concatenate([piece_lo, upper_lo])
+        piece_hi = np.concatenate([lower_hi, piece_hi])
+    return piece_lo, piece_hi
 
 
 def held_command_network(command: np.ndarray, n_inputs: int = 8):
@@ -179,8 +193,11 @@ class Shield:
     ) -> tuple[_Check | None, list[tuple[str, np.ndarray, _Check]]]:
         """Verify the proposal (if any) and every fallback in ONE fast_reach batch.
 
-        Returns (the proposal's check or None, [(fallback name, command, check), ...]) in
-        configuration order; rows that stop early carry the boxes up to their last step.
+        Each candidate's box is bisected along settings.split_dims (2^k pieces, extra rows
+        cost little next to the per-step overhead); a candidate is verified when every piece
+        is. Returns (the proposal's check or None, [(fallback name, command, check), ...]) in
+        configuration order; a check's boxes are the hull of its pieces' whole-period boxes
+        (unbounded after a piece stopped).
         """
         from shield.runtime.fast_reach import fast_reach
 
@@ -188,17 +205,18 @@ class Shield:
         names = [f.name for f in self.settings.fallbacks]
         if proposal is not None:
             commands.insert(0, np.asarray(proposal, dtype=float))
-        rows = len(commands)
-        use_network = np.zeros(rows, dtype=bool)
+        piece_lo, piece_hi = split_box(lo, hi, self.settings.split_dims)
+        candidates, pieces = len(commands), piece_lo.shape[0]
+        use_network = np.zeros(candidates, dtype=bool)
         use_network[0] = proposal is not None
         try:
             result = fast_reach(
                 self.dynamics,
                 self.network,
-                np.tile(lo, (rows, 1)),
-                np.tile(hi, (rows, 1)),
-                np.vstack(commands),
-                use_network,
+                np.tile(piece_lo, (candidates, 1)),
+                np.tile(piece_hi, (candidates, 1)),
+                np.repeat(np.vstack(commands), pieces, axis=0),
+                np.repeat(use_network, pieces),
                 self.settings.horizon_steps,
                 self.settings.control_period_s,
                 self.settings.noise_array,
@@ -207,18 +225,20 @@ class Shield:
             )
         except (ArithmeticError, ValueError) as err:  # a failed enclosure proves nothing
             failed = _Check(False, f"verification failed: {err}", _NO_BOXES, _NO_BOXES)
-            checks = [failed] * rows
+            checks = [failed] * candidates
         else:
             checks = []
-            for b in range(rows):
-                k = int(result.steps_done[b])
-                verified = bool(result.verified[b])
-                reason = "verified" if verified else result.reasons[b]
-                checks.append(
-                    _Check(verified, reason, result.period_lower[b, :k], result.period_upper[b, :k])
-                )
+            for k in range(candidates):
+                part = slice(k * pieces, (k + 1) * pieces)
+                verified = bool(np.all(result.verified[part]))
+                steps = int(result.steps_done[part].min())
+                failing = [r for r in result.reasons[part] if r]
+                reason = "verified" if verified else failing[0]
+                box_lo = result.period_lower[part, :steps].min(axis=0)
+                box_hi = result.period_upper[part, :steps].max(axis=0)
+                checks.append(_Check(verified, reason, box_lo, box_hi))
         first = checks.pop(0) if proposal is not None else None
-        return first, list(zip(names, commands[rows - len(names) :], checks, strict=True))
+        return first, list(zip(names, commands[candidates - len(names) :], checks, strict=True))
 
     def check(
         self, lo: np.ndarray, hi: np.ndarray, command: np.ndarray, held: str | None = None

@@ -35,6 +35,10 @@ from shield.reach.affine_form import Affine
 
 __all__ = ["FastReachSettings", "FastReachResult", "fast_reach"]
 
+RETRY_WIDEN = (
+    0.1  # a failed F grows to f(P)'s hull plus 10% (50%: fewer tries, half the fallbacks lost)
+)
+
 
 @dataclass(frozen=True)
 class FastReachSettings:
@@ -47,7 +51,7 @@ class FastReachSettings:
 
     substeps: int = 1
     max_generators: int = 24
-    validation_tries: int = 4
+    validation_tries: int = 3  # 4 verified no more fallbacks on 80 benchmark states, cost more
     mode: str = "optimized"
     symbolic: bool = True
     control_symbols: int = 16
@@ -213,7 +217,7 @@ def _a_priori(ev: _Evaluator, x: Forms, u: Forms, h: float, tries: int, trend=No
             break
         # widen the failing rows around the new image and try again
         grow = ~inside[None, :]
-        new_lo, new_hi = _widened(np.minimum(lo, f_lo), np.maximum(hi, f_hi), 0.1)
+        new_lo, new_hi = _widened(np.minimum(lo, f_lo), np.maximum(hi, f_hi), RETRY_WIDEN)
         f_lo = np.where(grow, new_lo, f_lo)
         f_hi = np.where(grow, new_hi, f_hi)
     # rows not `ok`: the last P, f(P) belong to an F that failed (the caller drops them)

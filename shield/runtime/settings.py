@@ -36,6 +36,7 @@ class ShieldSettings:
     substeps: int = 1
     engine: str = "affine"
     max_generators: int = 24
+    split_dims: tuple[int, ...] = ()
     observation_noise: tuple[float, ...] = (0.03,) * N_STATES
     age_margin: tuple[float, ...] = (0.3, 0.3, 0.3, 0.3, 0.5, 0.5, 0.5, 1.5)
     fallbacks: tuple[FallbackCandidate, ...] = (FallbackCandidate("neutral", (0.0, 0.0, 0.0, 0.0)),)
@@ -43,6 +44,21 @@ class ShieldSettings:
     @property
     def noise_array(self) -> np.ndarray:
         return np.asarray(self.observation_noise, dtype=float)
+
+
+def _split_dims(cfg: ConfigReader) -> tuple[int, ...]:
+    raw = cfg.raw("verification.split_dims")
+    if (
+        not isinstance(raw, list)
+        or len(raw) > 4
+        or not all(isinstance(d, int) and not isinstance(d, bool) and 0 <= d < N_STATES
+                   for d in raw)
+    ):  # fmt: skip
+        raise cfg.error(
+            "verification.split_dims",
+            f"must be a list of at most 4 state indices 0..7, got {raw!r}",
+        )
+    return tuple(raw)
 
 
 def load_shield_settings(path: str | Path | None = None) -> ShieldSettings:
@@ -75,6 +91,7 @@ def load_shield_settings(path: str | Path | None = None) -> ShieldSettings:
         substeps=substeps,
         engine=cfg.choice("verification.engine", ("affine", "taylor")),
         max_generators=cfg.integer("verification.max_generators", 1, 256),
+        split_dims=_split_dims(cfg),
         observation_noise=cfg.numbers("verification.observation_noise", N_STATES, 0.0, 10.0),
         age_margin=cfg.numbers("verification.age_margin", N_STATES, 0.0, 100.0),
         fallbacks=tuple(fallbacks),
