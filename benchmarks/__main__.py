@@ -1,7 +1,8 @@
-"""Run every benchmark in turn: `python -m benchmarks [AREA ...]`.
+"""Run benchmarks: `python -m benchmarks [AREA ...] [-- OPTIONS]`.
 
-Each `benchmarks/bench_<area>.py` has a `main() -> int` that measures, prints and writes its
-results file under `benchmarks/results/`.
+Each `benchmarks/bench_<area>.py` has a `main()` that measures, prints and writes its results
+file under `benchmarks/results/`. Options after the area names (from the first one starting
+with "-") are passed to each chosen benchmark as its command line.
 """
 
 from __future__ import annotations
@@ -14,6 +15,8 @@ import benchmarks
 
 
 def main(argv: list[str]) -> int:
+    split = next((i for i, arg in enumerate(argv) if arg.startswith("-")), len(argv))
+    argv, options = argv[:split], [arg for arg in argv[split:] if arg != "--"]
     names = sorted(
         info.name
         for info in pkgutil.iter_modules(benchmarks.__path__)
@@ -29,6 +32,7 @@ def main(argv: list[str]) -> int:
     status = 0
     for name in wanted:
         print(f"== {name}", flush=True)
+        sys.argv = [f"benchmarks/{name}.py", *options]  # the benchmark reads its own options
         status |= int(importlib.import_module(f"benchmarks.{name}").main() or 0)
     return status
 

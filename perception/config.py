@@ -243,7 +243,9 @@ class SensorSettings:
     (LOCAL_POSITION_NED vx, vy, vz) as a measurement of the cage-frame rates; gyro_std_rad_s,
     dvl_std_m_s: the sensors' noise std (spec sheet); margin: the factor on them the filter
     uses; max_age_s: older samples (at the frame time) are not used; cage_heading_rad: the
-    heading of the cage's x axis in NED (0: the cage faces north, as in the stub).
+    heading of the cage's x axis in NED (0: the cage faces north, as in the stub);
+    model_accel_std (x, y, z [m/s^2], yaw [rad/s^2]): the vehicle-model noise of the axes a
+    fused sensor measures (DVL: x, y, z; gyro: yaw), in place of [filter] model_accel_std.
     """
 
     gyro: bool = False
@@ -253,6 +255,7 @@ class SensorSettings:
     margin: float = 1.5
     max_age_s: float = 0.3
     cage_heading_rad: float = 0.0
+    model_accel_std: tuple[float, float, float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -427,4 +430,9 @@ def _load_sensors(path: Path, data: dict[str, Any]) -> SensorSettings:
         margin=table.number("margin", 1.0, 10.0, default.margin),
         max_age_s=table.number("max_age_s", 0.0, 5.0, default.max_age_s, True),
         cage_heading_rad=math.radians(table.number("cage_heading_deg", -360.0, 360.0, 0.0)),
+        model_accel_std=(
+            table.vector("model_accel_std", 4, 1e-4, 100.0)  # type: ignore[arg-type]
+            if "model_accel_std" in table.data
+            else None
+        ),
     )

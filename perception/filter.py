@@ -90,11 +90,15 @@ class DockingKalman:
         k: float = 3.0,
         step_s: float = 0.1,
         vehicle=None,
+        rate_model_accel_std: Sequence[float] | None = None,
     ) -> None:
         """timeout_s: restart after this long without a measurement; gap_s: a longer pause
         is a lost-marker gap (worst-case prediction); k: the interval's sigma multiplier;
         step_s: longest prediction sub-step [s] (the frame period); vehicle: the plant's
-        VehicleParams, for the vehicle-model prediction when the command is known."""
+        VehicleParams, for the vehicle-model prediction when the command is known;
+        rate_model_accel_std (4,): the vehicle-model noise (x, y, z, yaw) of the axes whose
+        rates a fused sensor measures (DVL: x, y, z; gyro: yaw) over the update that fuses
+        it (validated separately, see configs/perception.toml [sensors])."""
         from filterpy.kalman import KalmanFilter
         from scipy.stats import chi2
 
@@ -104,6 +108,13 @@ class DockingKalman:
         self.step_s = step_s
         self.vehicle = vehicle
         self._model_accel_std = np.asarray(settings.model_accel_std, dtype=np.float64)
+        self._rate_model_accel_std = (
+            self._model_accel_std
+            if rate_model_accel_std is None
+            else np.asarray(rate_model_accel_std, dtype=np.float64)
+        )
+        # The noise of the current update's predictions (set per update from its samples).
+        self._step_accel_std = self._model_accel_std
         self._kf = KalmanFilter(dim_x=N_FILTER, dim_z=N_MEAS)
         self._kf.H = np.hstack([np.eye(N_MEAS), np.zeros((N_MEAS, N_MEAS))])
         self._accel_std = np.asarray(settings.process_accel_std, dtype=np.float64)
@@ -144,13 +155,22 @@ class DockingKalman:
         from perception.process_model import model_jacobian, model_step
 
         kf = self._kf
-        q = process_noise(h, self._model_accel_std)
+        q = process_noise(h, self._step_accel_std)
         for _ in range(substeps):
             mean = kf.x.ravel()
             g = model_jacobian(mean, command, h, self.vehicle)
             # x = g(x, command) ;  P = G P G' + Q
             kf.x = model_step(mean, command, h, self.vehicle).reshape(N_FILTER, 1)
             kf.P = g @ kf.P @ g.T + q
+
+    def _use_model_noise_for(self, samples: Sequence[RateMeasurement]) -> None:
+        """Per axis, the rate-sensor model noise when a sample measures that axis's rate
+        (filter indices 4..7 = axes x, y, z, yaw), else the camera-only one."""
+        measured = np.zeros(N_MEAS, dtype=bool)
+        for sample in samples:
+            for index in sample.indices:
+                measured[index - N_MEAS] = True
+        self._step_accel_std = np.where(measured, self._rate_model_accel_std, self._model_accel_std)
 
     def _predict(self, dt: float, command: np.ndarray | None) -> None:
         """Predict kf.x, kf.P over dt [s] in sub-steps of at most step_s: the vehicle model
@@ -218,6 +238,7 @@ class DockingKalman:
         kf = self._kf
         kf.x = self.snapshot.mean.reshape(N_FILTER, 1).copy()
         kf.P = self.snapshot.covariance.copy()
+        self._use_model_noise_for(usable)
         if command is not None and self.vehicle is not None:
             command = np.asarray(command, dtype=np.float64)
         else:
@@ -300,9 +321,11 @@ class DockingKalman:
             # Rate samples (gyro, DVL) taken since the last update, fused in time order at
             # their own times: predict to each, update, and on to the frame.
             now = self.snapshot.stamp
-            for sample in sorted(rates, key=lambda item: item.stamp):
-                if not now < sample.stamp <= stamp:
-                    continue
+            usable = sorted(
+                (item for item in rates if now < item.stamp <= stamp), key=lambda item: item.stamp
+            )
+            self._use_model_noise_for(usable)
+            for sample in usable:
                 self._predict(sample.stamp - now, command if use_model else None)
                 now = sample.stamp
                 self._update_rates(sample)

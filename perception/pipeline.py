@@ -66,6 +66,7 @@ class Perception:
             k=bonferroni_k(settings.interval.coverage),
             step_s=1.0 / settings.camera.fps,
             vehicle=vehicle,
+            rate_model_accel_std=settings.sensors.model_accel_std,
         )
         self._last_stamp = -math.inf
 

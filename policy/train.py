@@ -1,6 +1,8 @@
 """Train the docking policy with TD3 (stable-baselines3) and export the actor.
 
-    rovshield train --timesteps 60000 --seed 0 --out policy/weights
+    rovshield train --timesteps 60000 --seed 0 --checkpoint-every 10000 --out DIR
+
+(the command that reproduces the shipped actor, policy/weights/TRAINING.md).
 
 Fixed seed; torch on one thread. Initial states come from the training box
 ([training_initial_state] in configs/profile.toml), narrower than the operational profile.

@@ -96,3 +96,33 @@ def test_agent_sees_the_state_plus_bounded_noise():
 def test_bad_train_settings_are_rejected(bad):
     with pytest.raises(ValueError, match="TrainSettings"):
         TrainSettings(**bad)
+
+
+def test_interval_regulariser_width_is_the_verifiers_interval_bound():
+    """The training-time interval width equals shield.reach's interval bound propagation and
+    encloses sampled commands."""
+    from torch import nn
+
+    from policy.train import _interval_width
+    from shield.reach.interval_propagation import interval_bounds
+    from shield.reach.network import Layer, Network
+
+    torch.manual_seed(0)
+    mu = nn.Sequential(
+        nn.Linear(8, 16), nn.ReLU(), nn.Linear(16, 16), nn.ReLU(), nn.Linear(16, 4), nn.Tanh()
+    ).double()
+    centre = torch.randn(5, 8, dtype=torch.float64)
+    radius = torch.linspace(0.05, 0.2, 8, dtype=torch.float64)
+    width = _interval_width(mu, centre, radius).detach().numpy()
+    layers = tuple(
+        Layer(m.weight.detach().numpy(), m.bias.detach().numpy(), act)
+        for m, act in zip((mu[0], mu[2], mu[4]), ("relu", "relu", "tanh"), strict=True)
+    )
+    lo, hi = interval_bounds(
+        Network(layers=layers), (centre - radius).numpy(), (centre + radius).numpy()
+    )
+    np.testing.assert_allclose(width, hi - lo, rtol=1e-9, atol=1e-12)
+    samples = centre[:, None, :] + radius * (2 * torch.rand(5, 500, 8, dtype=torch.float64) - 1)
+    with torch.no_grad():
+        outputs = mu(samples).numpy()
+    assert np.all(outputs.max(axis=1) - outputs.min(axis=1) <= width + 1e-12)

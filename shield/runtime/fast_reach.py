@@ -47,6 +47,8 @@ class FastReachSettings:
     validation_tries: a priori enclosure attempts per step before the row is unproven.
     mode, symbolic: the network's ReLU handling and symbolic remainder (NetworkReachSettings).
     control_symbols: the network's own (neuron) symbols kept in the controls per row.
+    max_halvings: a row whose step is not validated is redone as two half steps, this
+    many times at most (the other rows keep their single step).
     """
 
     substeps: int = 1
@@ -55,6 +57,7 @@ class FastReachSettings:
     mode: str = "optimized"
     symbolic: bool = True
     control_symbols: int = 16
+    max_halvings: int = 0  # 1: +1 of 80 fallbacks verified, p99 2.5x (measured)
 
     def __post_init__(self) -> None:
         if self.substeps < 1 or self.substeps & (self.substeps - 1):
@@ -255,6 +258,46 @@ def _step(ev: _Evaluator, c, g, r, u: list[Affine], h: float, tries: int, trend=
     return end_state, box_lo.T, box_hi.T, ok, trend
 
 
+def _rows_of(forms: list[Affine], rows: np.ndarray) -> list[Affine]:
+    return [Affine(f.c[rows], f.g[rows], f.r[rows]) for f in forms]
+
+
+def _step_or_halve(ev: _Evaluator, state, u: list[Affine], h: float, settings, trend, halvings):
+    """One step of length h, compacted; rows whose enclosure was not validated are redone
+    (from the same start) as two steps of h / 2, up to `halvings` times (h / 2^j stays exact).
+    Returns (c, g, r), the box over the step, ok (B,), trend."""
+    c, g, r = state
+    end, box_lo, box_hi, ok, trend = _step(ev, c, g, r, u, h, settings.validation_tries, trend)
+    end = _compact_and_symbolize(*end, settings.max_generators)
+    if halvings == 0 or np.all(ok):
+        return end, box_lo, box_hi, ok, trend
+    redo = np.nonzero(~ok)[0]
+    part = (c[redo], g[redo], r[redo])
+    part_u = _rows_of(u, redo)
+    part_trend = (trend[0][:, redo], trend[1][:, redo])
+    part_lo, part_hi = (
+        np.full((redo.size, c.shape[1]), np.inf),
+        np.full((redo.size, c.shape[1]), -np.inf),
+    )
+    part_ok = np.ones(redo.size, dtype=bool)
+    for _ in range(2):
+        part, lo, hi, sub_ok, part_trend = _step_or_halve(
+            ev, part, part_u, 0.5 * h, settings, part_trend, halvings - 1
+        )
+        part_lo, part_hi = np.minimum(part_lo, lo), np.maximum(part_hi, hi)
+        part_ok &= sub_ok
+    width = max(end[1].shape[-1], part[1].shape[-1])
+    end_g = _pad(end[1], width)
+    end_g[redo] = _pad(part[1], width)
+    end_c, end_r = end[0].copy(), end[2].copy()
+    end_c[redo], end_r[redo] = part[0], part[2]
+    box_lo, box_hi, ok = box_lo.copy(), box_hi.copy(), ok.copy()
+    box_lo[redo], box_hi[redo], ok[redo] = part_lo, part_hi, part_ok
+    trend = (trend[0].copy(), trend[1].copy())
+    trend[0][:, redo], trend[1][:, redo] = part_trend
+    return (end_c, end_g, end_r), box_lo, box_hi, ok, trend
+
+
 # ---------------------------------------------------------------------- the network
 
 
@@ -383,12 +426,11 @@ def fast_reach(
         ok_all = np.ones(rows.size, dtype=bool)
         with np.errstate(all="ignore"):  # a row that overflows is unproven, not an error
             for _ in range(settings.substeps):
-                (c, g, r), b_lo, b_hi, ok, trend = _step(
-                    evaluator, c, g, r, controls, h, settings.validation_tries, trend
+                (c, g, r), b_lo, b_hi, ok, trend = _step_or_halve(
+                    evaluator, (c, g, r), controls, h, settings, trend, settings.max_halvings
                 )
                 step_lo, step_hi = np.minimum(step_lo, b_lo), np.maximum(step_hi, b_hi)
                 ok_all &= ok
-                c, g, r = _compact_and_symbolize(c, g, r, settings.max_generators)
         finite = np.all(np.isfinite(step_lo) & np.isfinite(step_hi), axis=1)
         checkable = ok_all & finite
         codes = np.ones(rows.size, dtype=int)
