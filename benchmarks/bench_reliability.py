@@ -82,10 +82,10 @@ def _time_table(n: int, steps: int) -> tuple[list[str], dict]:
     for mode in ("polar", "optimized"):
         counts = {v: widths[mode][1].count(v) for v in sorted(set(widths[mode][1]))}
         lines.append(f"\nVerdicts, {mode}: {counts}")
+    how = "measured" if n == 500 else f"extrapolated from these {n} (not run)"
     lines.append(
-        f"\nThe paper's 500 intervals, extrapolated from these means (not run unless "
-        f"REL_BENCH_INTERVALS=500): POLAR {total['polar']:.0f} s, 3-case "
-        f"{total['optimized']:.0f} s in total."
+        f"\nTotal for the paper's 500 intervals, {how}: POLAR {total['polar']:.0f} s, "
+        f"3-case {total['optimized']:.0f} s."
     )
     _plot_widths(widths, RESULTS / "reliability_width.png")
     lines += ["", "![mean box width over steps](reliability_width.png)", ""]

@@ -219,18 +219,21 @@ class DockingKalman:
     ) -> FilterSnapshot | None:
         """The last frame's posterior carried forward by the rate samples taken after it.
 
-        From `snapshot` (time t_u), the samples with t_u < stamp <= t_u + gap_s are fused in
-        time order (vehicle-model prediction with `command` while within one frame period,
-        else constant velocity); the result, at the newest sample's time, is kept in
-        `extended` and returned (None when no sample qualifies). `snapshot` itself is left
-        as it is: the next frame starts from it again and re-fuses the same samples, so
-        nothing is counted twice and a frame arriving after a later sample is still in order.
+        From `snapshot` (time t_u), the samples with t_u < stamp <= t_u + step_s (one
+        frame period, so one command: past it, with the marker lost, the positions need the
+        worst-case widening of perception.interval, which the Gaussian prediction does not
+        give under a model bias or a changed command) are fused in time order (vehicle-model
+        prediction with `command`, else constant velocity); the result, at the newest
+        sample's time, is kept in `extended` and returned (None when no sample qualifies).
+        `snapshot` itself is left as it is: the next frame starts from it again and re-fuses
+        the same samples, so nothing is counted twice and a frame arriving after a later
+        sample is still in order.
         """
         if self.snapshot is None:
             return None
         start = self.snapshot.stamp
         usable = sorted(
-            (item for item in rates if start < item.stamp <= start + self.gap_s),
+            (item for item in rates if start < item.stamp <= start + self.step_s + 1e-9),
             key=lambda item: item.stamp,
         )
         if not usable:
@@ -245,8 +248,7 @@ class DockingKalman:
             command = None
         now = start
         for sample in usable:
-            within_period = sample.stamp - start <= 1.5 * self.step_s
-            self._predict(sample.stamp - now, command if within_period else None)
+            self._predict(sample.stamp - now, command)
             now = sample.stamp
             self._update_rates(sample)
         kf.x[3, 0] = wrap_angle(kf.x[3, 0])

@@ -72,7 +72,7 @@ class TrainSettings:
     reward: RewardSettings = RewardSettings()
     observation_noise: tuple[float, ...] = (0.03,) * 8
     actor_weight_decay: float = 1e-4
-    smoothness_weight: float = 5.0
+    smoothness_weight: float = 7.0
     interval_weight: float = 0.0
     smoothness_box: tuple[float, ...] = (0.06, 0.06, 0.04, 0.06, 0.1, 0.1, 0.06, 0.1)
     checkpoint_every: int = 0  # export the actor every N steps into out/checkpoints (0: never)

@@ -197,3 +197,52 @@ def test_node_core_feeds_telemetry_yaw_rate_to_the_filter() -> None:
     assert estimate.valid and estimate.age_s == pytest.approx(0.05)
     assert estimate.upper[7] - estimate.lower[7] < 0.15
     assert estimate.lower[7] < 0.004 < estimate.upper[7]
+
+
+def test_sensors_table_is_validated_naming_the_key(tmp_path) -> None:
+    from perception.config import CONFIG_DIR, ConfigError
+
+    text = (CONFIG_DIR / "perception.toml").read_text()
+    assert SETTINGS.sensors.gyro and SETTINGS.sensors.dvl  # the shipped configuration
+    bad = tmp_path / "perception.toml"
+    bad.write_text(text.replace("dvl = true ", 'dvl = "yes"'))
+    with pytest.raises(ConfigError, match=r"sensors\.dvl must be true or false"):
+        load_perception(bad)
+    bad.write_text(text.replace("margin = 1.5 ", "margin = 0.5 "))
+    with pytest.raises(ConfigError, match=r"sensors\.margin = 0.5 is outside"):
+        load_perception(bad)
+
+
+def test_stub_sends_gyro_and_dvl_with_their_noise_and_the_driver_forwards_them() -> None:
+    from drivers.mavlink_wire import MavlinkCodec
+    from drivers.node import telemetry_message
+    from drivers.telemetry import TelemetrySnapshot, decode_message
+    from sim_stub.ardusub_telemetry import TelemetryBuilder
+    from sim_stub.sim_settings import SimSettings
+    from sim_stub.vehicle_sim import VehicleSim, load_plant_model
+
+    state = (-1.5, 0.0, 0.0, 0.4, 0.3, -0.1, 0.05, 0.2)
+    settings = SimSettings(initial_state=state, noise_yaw_rate_rad_s=0.01, noise_velocity_m_s=0.01)
+    sim = VehicleSim(settings, load_plant_model())
+    builder = TelemetryBuilder(MavlinkCodec(1, 1).mav, sim, settings)
+    rates = np.array([builder.attitude().yawspeed for _ in range(400)])
+    velocities = np.array(
+        [[m.vx, m.vy, m.vz] for m in (builder.local_position() for _ in range(400))]
+    )
+    assert abs(rates.mean() - 0.2) < 0.003 and 0.008 < rates.std() < 0.012
+    c, s = math.cos(0.4), math.sin(0.4)
+    ned = np.array([c * 0.3 + s * 0.1, s * 0.3 - c * 0.1, 0.05])
+    np.testing.assert_allclose(velocities.mean(axis=0), ned, atol=0.003)
+    assert np.all((velocities.std(axis=0) > 0.008) & (velocities.std(axis=0) < 0.012))
+    snapshot = TelemetrySnapshot(
+        attitude=decode_message(builder.attitude(), 5.0),
+        local_position=decode_message(builder.local_position(), 5.05),
+    )
+    message = telemetry_message(snapshot, {}, now=5.1, seq=0)
+    assert message.yaw_rate_rad_s == pytest.approx(0.2, abs=0.05)
+    assert message.attitude_age_s == pytest.approx(0.1)
+    np.testing.assert_allclose(message.velocity_ned, ned, atol=0.05)
+    assert message.velocity_age_s == pytest.approx(0.05)
+    samples, refused = telemetry_samples(message, 5.1, SENSORS)
+    assert refused == [] and [s.source for s in samples] == ["gyro", "DVL"]
+    assert samples[0].stamp == pytest.approx(5.0) and samples[1].stamp == pytest.approx(5.05)

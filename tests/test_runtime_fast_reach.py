@@ -281,6 +281,6 @@ def test_split_box_pieces_cover_the_box_and_candidates_need_every_piece() -> Non
     # with pieces, the shield still verifies a far-away back-off and reports one hull per step
     shield = Shield(dataclasses.replace(load_shield_settings(), split_dims=(3,)))
     centre = np.array([-1.6, 0.25, 0.05, 0.15, 0.25, 0.0, 0.0, 0.05])
-    first, fallbacks = shield.check_candidates(centre - HALF, centre + HALF, None)
+    first, fallbacks, _backups = shield.check_candidates(centre - HALF, centre + HALF, None)
     assert first is None and fallbacks[0][2].verified
     assert fallbacks[0][2].lower.shape == (10, 8)

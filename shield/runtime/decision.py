@@ -9,9 +9,12 @@ Each period (DESIGN.md, issue 7):
    steps 2..N under the policy network itself, which sees the state plus a bounded
    observation error; the vehicle body must stay clear of every cage wall on every
    whole-period enclosure (between sampling instants too).
-3. Verified -> approve. Otherwise each fallback candidate (configs/shield.toml) is verified as
-   a command held for N steps; the first that verifies is sent. If none does: neutral,
-   unverified, and an alarm.
+3. Verified -> approve. Also approved: a proposal whose backup plan (the proposal at step 1,
+   then a fallback held for steps 2..N) is verified; that plan is committed. Otherwise each
+   fallback candidate (configs/shield.toml) is verified as a command held for N steps; the
+   first that verifies is sent (and committed). If none does, the committed plan of an
+   earlier decision is continued while it covers the period; else neutral, unverified, and
+   an alarm.
 4. A decision that overruns its deadline fails closed to neutral: a late answer is no answer.
 """
 
@@ -74,6 +77,25 @@ class _Check:
 _UNVERIFIED = _Check(False, "", _NO_BOXES, _NO_BOXES)
 
 
+@dataclass
+class _Plan:
+    """A verified plan: `command` held for steps 2..N of the decision that made it.
+
+    lower/upper: that decision's whole-period boxes per step; steps_left: periods still
+    covered. Continuing it is sound while the commands applied are the plan's (the shield
+    sends them; the driver's dead-man would only send neutral if the shield went silent).
+    """
+
+    name: str
+    command: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    steps_left: int
+
+    def __post_init__(self) -> None:
+        self.steps = self.steps_left
+
+
 class Shield:
     """Verifies proposals for the BlueROV2 docking loop (stateful only in its sequence number).
 
@@ -124,6 +146,7 @@ class Shield:
         )
         self._seq = 0
         self._recent_sent: deque[np.ndarray] = deque(maxlen=3)
+        self._plan: _Plan | None = None
 
     # -- verification -------------------------------------------------------------------
     def recent_command_box(self) -> tuple[np.ndarray, np.ndarray]:
@@ -190,21 +213,27 @@ class Shield:
 
     def check_candidates(
         self, lo: np.ndarray, hi: np.ndarray, proposal: np.ndarray | None
-    ) -> tuple[_Check | None, list[tuple[str, np.ndarray, _Check]]]:
-        """Verify the proposal (if any) and every fallback in ONE fast_reach batch.
+    ) -> tuple[_Check | None, list[tuple[str, np.ndarray, _Check]], list]:
+        """Verify the proposal (if any), the proposal followed by each fallback held (backup
+        plans), and every fallback held, in ONE fast_reach batch.
 
         Each candidate's box is bisected along settings.split_dims (2^k pieces, extra rows
         cost little next to the per-step overhead); a candidate is verified when every piece
-        is. Returns (the proposal's check or None, [(fallback name, command, check), ...]) in
-        configuration order; a check's boxes are the hull of its pieces' whole-period boxes
-        (unbounded after a piece stopped).
+        is. Returns (the proposal's check or None, [(fallback name, command, check), ...] in
+        configuration order, [(name, backup command, check), ...] likewise); a check's boxes
+        are the hull of its pieces' whole-period boxes (unbounded after a piece stopped).
         """
         from shield.runtime.fast_reach import fast_reach
 
         commands = [np.asarray(f.command, dtype=float) for f in self.settings.fallbacks]
         names = [f.name for f in self.settings.fallbacks]
+        later = list(commands)  # held fallbacks: the same command at every step
         if proposal is not None:
-            commands.insert(0, np.asarray(proposal, dtype=float))
+            proposal = np.asarray(proposal, dtype=float)
+            # rows: the proposal then the policy; the proposal then each fallback held (a
+            # backup plan); then each fallback held from step 1
+            commands = [proposal] + [proposal] * len(names) + commands
+            later = [proposal] + later + later
         piece_lo, piece_hi = split_box(lo, hi, self.settings.split_dims)
         candidates, pieces = len(commands), piece_lo.shape[0]
         use_network = np.zeros(candidates, dtype=bool)
@@ -222,6 +251,7 @@ class Shield:
                 self.settings.noise_array,
                 self.collision.hook.check_batch,
                 self.fast_settings,
+                later_control=np.repeat(np.vstack(later), pieces, axis=0),
             )
         except (ArithmeticError, ValueError) as err:  # a failed enclosure proves nothing
             failed = _Check(False, f"verification failed: {err}", _NO_BOXES, _NO_BOXES)
@@ -237,8 +267,13 @@ class Shield:
                 box_lo = result.period_lower[part, :steps].min(axis=0)
                 box_hi = result.period_upper[part, :steps].max(axis=0)
                 checks.append(_Check(verified, reason, box_lo, box_hi))
-        first = checks.pop(0) if proposal is not None else None
-        return first, list(zip(names, commands[candidates - len(names) :], checks, strict=True))
+        held_rows = slice(candidates - len(names), candidates)
+        fallbacks = list(zip(names, commands[held_rows], checks[held_rows], strict=True))
+        if proposal is None:
+            return None, fallbacks, []
+        backup_rows = slice(1, 1 + len(names))
+        backups = list(zip(names, later[backup_rows], checks[backup_rows], strict=True))
+        return checks[0], fallbacks, backups
 
     def check(
         self, lo: np.ndarray, hi: np.ndarray, command: np.ndarray, held: str | None = None
@@ -375,20 +410,52 @@ class Shield:
         lo: np.ndarray,
         hi: np.ndarray,
     ) -> ShieldDecision:
-        """Steps 2-3 of the module docstring with every candidate in one batch."""
+        """Steps 2-3 of the module docstring with every candidate in one batch.
+
+        Also approves a proposal whose backup plan (the proposal, then a fallback held for
+        N - 1 steps) is verified, and commits that plan: if a later decision can verify
+        nothing, the shield continues the committed plan, which an earlier decision proved
+        safe, instead of sending unverified neutral.
+        """
         proposal = np.asarray(inp.proposal.as_tuple(), dtype=float)  # type: ignore[union-attr]
-        outcome, fallbacks = self.check_candidates(lo, hi, proposal)
+        outcome, fallbacks, backups = self.check_candidates(lo, hi, proposal)
         assert outcome is not None
-        if outcome.verified:
-            return self._finish(inp, started, "approve", "proposal verified", proposal, "", outcome)
+        backup = next(((n, c, k) for n, c, k in backups if k.verified), None)
+        if outcome.verified or backup is not None:
+            if backup is not None:
+                self._commit(backup[0], backup[1], backup[2])
+            else:
+                self._plan = None
+            reason = (
+                "proposal verified (policy follows)"
+                if outcome.verified
+                else f"proposal verified with backup plan {backup[0]}"  # type: ignore[index]
+            )
+            check = outcome if outcome.verified else backup[2]  # type: ignore[index]
+            return self._finish(inp, started, "approve", reason, proposal, "", check)
         verdict, reason = "veto", f"proposal not proven safe ({outcome.reason})"
         for name, command, check in fallbacks:
             if check.verified:
+                self._commit(name, command, check)
                 return self._finish(inp, started, verdict, reason, command, name, check)
+        if self._plan is not None and self._plan.steps_left > 0:
+            plan = self._plan
+            plan.steps_left -= 1
+            step = plan.steps - plan.steps_left  # this period's step of the committed plan
+            check = _Check(True, "committed plan", plan.lower[step:], plan.upper[step:])
+            reason = f"{reason}; continuing the plan {plan.name} verified {step} decision(s) ago"
+            return self._finish(
+                inp, started, verdict, reason, plan.command, f"plan:{plan.name}", check
+            )
         reason = f"{reason}; no fallback verified: neutral (alarm)"
         return self._finish(
             inp, started, verdict, reason, NEUTRAL, "neutral_unverified", _UNVERIFIED
         )
+
+    def _commit(self, name: str, command: np.ndarray, check: _Check) -> None:
+        """Remember a verified plan whose steps 2..N hold `command` (boxes per step)."""
+        steps = self.settings.horizon_steps - 1
+        self._plan = _Plan(name, np.asarray(command, dtype=float), check.lower, check.upper, steps)
 
     def _finish(
         self,

@@ -381,11 +381,13 @@ def fast_reach(
     noise: np.ndarray | None,
     safe_codes: Callable[[np.ndarray, np.ndarray], np.ndarray],
     settings: FastReachSettings | None = None,
+    later_control: np.ndarray | None = None,
 ) -> FastReachResult:
     """Verify rows of initial boxes lo, hi (B, n).
 
     first_control (B, m): every row's command for step 1. use_network (B,) bool: steps 2..N
-    from the network (True) or first_control held (False). noise: (n,) observation error
+    from the network (True) or a held command (False): later_control (B, m) when given
+    (a backup plan after the first command), else first_control. noise: (n,) observation error
     half-widths for the network's inputs, or None. safe_codes(lo (B, n), hi (B, n)) -> (B,)
     int codes, 0 = safe (e.g. CageCollisionCheck.check_batch). Stops when every row is
     unproven.
@@ -396,6 +398,10 @@ def fast_reach(
     first_control = np.asarray(first_control, dtype=float)
     use_network = np.asarray(use_network, dtype=bool)
     held = [Affine.constant(first_control[:, j], 0) for j in range(first_control.shape[1])]
+    later = held
+    if later_control is not None:
+        later_control = np.asarray(later_control, dtype=float)
+        later = [Affine.constant(later_control[:, j], 0) for j in range(later_control.shape[1])]
     c, g, r = _from_box(lo, hi)
     h = period / settings.substeps
     reasons: list[str] = [""] * batch
@@ -406,7 +412,7 @@ def fast_reach(
     evaluator = _Evaluator(dynamics)
     trend = None  # per row, the box of x'' over the last step (see _a_priori)
     for step in range(1, steps + 1):
-        held_now = [Affine(k.c[rows], k.g[rows], k.r[rows]) for k in held]
+        held_now = [Affine(k.c[rows], k.g[rows], k.r[rows]) for k in (held if step == 1 else later)]
         networked = use_network[rows]
         if step == 1 or not np.any(networked):
             controls = held_now
