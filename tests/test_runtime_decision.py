@@ -197,3 +197,27 @@ def test_bad_shield_config_names_the_key(tmp_path) -> None:
     )
     with pytest.raises(ConfigError, match="out of range"):
         load_shield_settings(bad)
+
+
+def test_a_committed_plan_is_continued_only_for_the_periods_it_covers(policy) -> None:
+    shield = Shield(_settings(), network=policy)
+    now = time.monotonic()
+    first = shield.decide(DecisionInput(_estimate(FAR, now), _proposal([0.3, 0, 0, 0], now), now))
+    assert first.verdict == "approve" and first.verified
+    assert shield._plan is not None  # a backup plan was verified and committed
+    plan_command = tuple(shield._plan.command)
+    # An estimate too wide to verify anything: the plan proven by the first decision goes on
+    # for the N - 1 periods it covers, then neutral with an alarm.
+    wide = np.array([0.5, 0.5, 0.5, 0.5, 0.6, 0.6, 0.6, 0.6])
+    sent = []
+    for k in range(1, shield.settings.horizon_steps + 1):
+        t = now + 0.1 * k
+        decision = shield.decide(
+            DecisionInput(_estimate(FAR, t, half=wide), _proposal([0.3, 0, 0, 0], t), t)
+        )
+        sent.append((decision.fallback, decision.sent.as_tuple(), decision.verified))
+    covered = shield.settings.horizon_steps - 1
+    for fallback, command, verified in sent[:covered]:
+        assert fallback.startswith("plan:") and verified
+        assert command == pytest.approx(plan_command)
+    assert sent[covered] == ("neutral_unverified", (0.0, 0.0, 0.0, 0.0), False)
