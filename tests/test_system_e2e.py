@@ -53,9 +53,8 @@ class _Watch:
                 self.neutral_since = received.received
 
 
-@pytest.fixture
-def system(tmp_path):
-    run = prepare_run(tmp_path / "run", shield_on=True)
+def _system(tmp_path, shield_on: bool):
+    run = prepare_run(tmp_path / "run", shield_on=shield_on)
     with running_system(run) as supervisor:
         bus = load_bus_config(run.bus_config)
         with open_session(bus, "observer") as session:
@@ -65,18 +64,42 @@ def system(tmp_path):
             )
             runner = MissionRunner(session, bus.vehicle)
             assert runner.wait_for_truth(60.0), f"no sim truth; exited: {supervisor.exited()}"
+            time.sleep(2.0)  # the driver arms, perception locks on
             yield run, supervisor, runner, watch
             runner.close()
             subscriber.close()
+
+
+@pytest.fixture
+def unshielded(tmp_path):
+    # The shield node in passthrough (the demo's "no shield" baseline): proposals are sent
+    # unverified, but stale or missing inputs still fail closed in the same node.
+    yield from _system(tmp_path, shield_on=False)
+
+
+@pytest.fixture
+def shielded(tmp_path):
+    yield from _system(tmp_path, shield_on=True)
 
 
 def _process_of(supervisor, name: str):
     return next(n.process for n in supervisor.running if n.spec.name == name)
 
 
+def _log_info(run) -> tuple[int, dict]:
+    time.sleep(1.5)  # the recorder closes a chunk at least every second
+    info = subprocess.run(
+        [sys.executable, "-m", "shield.cli", "log-info", str(run.log_folder), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    return info.returncode, json.loads(info.stdout)
+
+
 @pytest.mark.parametrize("victim", ["policy", "perception", "shield"])
-def test_killing_a_node_mid_mission_gives_neutral_within_0_3_s(system, victim) -> None:
-    run, supervisor, runner, watch = system
+def test_killing_a_node_mid_mission_gives_neutral_within_0_3_s(unshielded, victim) -> None:
+    run, supervisor, runner, watch = unshielded
     done = {}
     flight = threading.Thread(
         target=lambda: done.setdefault("result", runner.fly("kill", START, 12.0)), daemon=True
@@ -85,31 +108,28 @@ def test_killing_a_node_mid_mission_gives_neutral_within_0_3_s(system, victim) -
     deadline = time.monotonic() + 20.0
     while time.monotonic() < deadline and not watch.nonneutral_seen:
         time.sleep(0.02)
-    assert watch.nonneutral_seen, "the shield never sent a non-neutral command to kill into"
+    assert watch.nonneutral_seen, "no non-neutral command was ever sent to kill into"
+    time.sleep(0.3)
     killed_at = time.monotonic()
     os.killpg(_process_of(supervisor, victim).pid, signal.SIGKILL)
     time.sleep(1.0)
     with watch.lock:
-        neutral_since = watch.neutral_since
-    assert neutral_since is not None, f"still sending {watch.sent} after killing {victim}"
+        neutral_since, sent = watch.neutral_since, watch.sent
+    assert neutral_since is not None, f"still sending {sent} after killing {victim}"
     # Telemetry is sampled at 10 Hz: neutral within 0.3 s of the kill, plus one sample.
     assert neutral_since - killed_at <= 0.3 + 0.1
     flight.join(timeout=15)
     assert done["result"].outcome != "collision"
 
 
-def test_a_run_reads_back_with_every_channel_and_no_gap(system) -> None:
-    run, supervisor, runner, watch = system
-    result = runner.fly("log", START, 6.0)
-    assert result.outcome in ("docked", "timeout", "collision")
-    time.sleep(1.5)  # the recorder closes a chunk at least every second
-    info = subprocess.run(
-        [sys.executable, "-m", "shield.cli", "log-info", str(run.log_folder), "--json"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    summary = json.loads(info.stdout)
+def test_a_mission_ends_with_an_outcome_and_its_log_reads_back_whole(unshielded) -> None:
+    run, supervisor, runner, watch = unshielded
+    result = runner.fly("dock", START, 15.0)
+    # Unshielded, the policy acting on perception's estimates docks or hits the cage (both
+    # seen from this start); the mission must end with the sim's truth either way.
+    assert result.outcome in ("docked", "collision")
+    assert result.trajectory, "no sim truth tagged with the mission"
+    code, summary = _log_info(run)
     text = json.dumps(summary)
     for topic in (
         "sim/truth",
@@ -122,4 +142,22 @@ def test_a_run_reads_back_with_every_channel_and_no_gap(system) -> None:
         "mission",
     ):
         assert f"rov/rov0/{topic}" in text, topic
-    assert info.returncode == 0, info.stdout + info.stderr
+    assert code == 0, summary  # exit 1 on a sequence gap or a truncated file
+
+
+# A start from the operational profile from which the shipped policy, alone, hits the cage's
+# side wall (plant simulation: contact at step 29).
+COLLIDING_START = np.array([-1.925, -0.556, 0.194, -0.419, 0.237, -0.038, 0.0, 0.071])
+
+
+def test_a_mission_that_collides_without_the_shield_does_not_with_it(shielded) -> None:
+    from policy.actor import load_actor
+    from shield.plant import load_cage, load_vehicle
+    from shield.plant.simulate import simulate
+
+    alone = simulate(COLLIDING_START[None], load_actor().act, 150, load_vehicle(), cage=load_cage())
+    assert alone.collided[0]
+    run, supervisor, runner, watch = shielded
+    result = runner.fly("shielded", COLLIDING_START, 15.0)
+    assert result.outcome != "collision"
+    assert result.decisions > 50  # the shield decided all along (10 Hz)
