@@ -6,6 +6,7 @@ Modules (import what you need; nothing heavy is imported here):
     detection    AprilTag 36h11 (cv2.aruco) and QR (cv2.QRCodeDetector) corners
     pose         solvePnP (IPPE_SQUARE) + 4-DOF refinement + rejection
     filter       filterpy Kalman filter over pose and cage-frame rates
+    sensors      gyro yaw rate and DVL velocity samples as filter measurements
     interval     the observation interval (Estimate), widening while lost, timeout
     frames       frame validation and Frame payload decoding
     pipeline     Perception: frame -> Estimate (pure of I/O)

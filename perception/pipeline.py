@@ -3,7 +3,9 @@
 `Perception(settings).process(image, stamp)` returns a `FrameResult` with the published
 `Estimate` and what happened to the frame (rejection reason, measurement). A bad frame or a
 backwards time stamp gives an invalid estimate with the reason; the filter itself is left as
-it was, so the next good frame carries on.
+it was, so the next good frame carries on. Gyro / DVL samples (perception.sensors) are passed
+with the frame (`rates`) and fused at their own times; `extend(rates)` gives the estimate at
+the newest sample after the last frame.
 """
 
 from __future__ import annotations
