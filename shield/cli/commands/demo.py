@@ -44,6 +44,15 @@ def run(args: argparse.Namespace) -> int:
     if not 1.0 <= args.mission_timeout <= 600.0:
         print(f"--mission-timeout must be in 1..600 s, got {args.mission_timeout}", file=sys.stderr)
         return 2
+    if args.vehicle is not None:
+        # The synthetic camera renders from the stub's ground truth; rendering from a real
+        # vehicle's reported pose (LOCAL_POSITION_NED) is not written yet.
+        print(
+            "--vehicle: the hardware-in-the-loop set-up (camera driven by the vehicle's "
+            "reported pose) is not implemented yet; run without --vehicle to use the stub",
+            file=sys.stderr,
+        )
+        return 2
     if args.no_shield and args.shield_only:
         print("--no-shield and --shield-only exclude each other", file=sys.stderr)
         return 2
