@@ -86,8 +86,12 @@ def _process_of(supervisor, name: str):
     return next(n.process for n in supervisor.running if n.spec.name == name)
 
 
-def _log_info(run) -> tuple[int, dict]:
-    time.sleep(1.5)  # the recorder closes a chunk at least every second
+def _log_info(run, supervisor) -> tuple[int, dict]:
+    """Stop the recorder (it closes its file on SIGTERM), then `rovshield log-info --json`."""
+    time.sleep(1.0)  # the last messages reach the recorder
+    recorder = _process_of(supervisor, "recorder")
+    recorder.send_signal(signal.SIGTERM)
+    recorder.wait(timeout=10)
     info = subprocess.run(
         [sys.executable, "-m", "shield.cli", "log-info", str(run.log_folder), "--json"],
         capture_output=True,
@@ -129,7 +133,7 @@ def test_a_mission_ends_with_an_outcome_and_its_log_reads_back_whole(unshielded)
     # seen from this start); the mission must end with the sim's truth either way.
     assert result.outcome in ("docked", "collision")
     assert result.trajectory, "no sim truth tagged with the mission"
-    code, summary = _log_info(run)
+    code, summary = _log_info(run, supervisor)
     text = json.dumps(summary)
     for topic in (
         "sim/truth",
