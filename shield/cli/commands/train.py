@@ -11,7 +11,9 @@ HELP = "Train the TD3 docking policy (stable-baselines3) and export the actor."
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--timesteps", type=int, default=175_000, help="environment steps")
+    parser.add_argument(
+        "--timesteps", type=int, default=60_000, help="environment steps (default 60000)"
+    )
     parser.add_argument("--seed", type=int, default=0, help="seed of TD3 and the env")
     parser.add_argument("--out", default=None, help="output folder (default policy/weights)")
     parser.add_argument(
