@@ -82,16 +82,7 @@ def _run(settings, states, proposals) -> dict:
     wall, cpu, verdicts, vetoes, alarms = [], [], [], [], 0
     for state, proposal in zip(states, proposals, strict=True):
         now = time.monotonic()
-        estimate = StateEstimate(
-            stamp=now,
-            seq=0,
-            mean=tuple(state),
-            covariance=tuple(map(tuple, np.diag(HALF_WIDTHS**2))),
-            lower=tuple(state - HALF_WIDTHS),
-            upper=tuple(state + HALF_WIDTHS),
-            valid=True,
-            age_s=0.0,
-        )
+        estimate = StateEstimate.around(state, HALF_WIDTHS, stamp=now, seq=0)
         command = Command.from_values(proposal, stamp=now, seq=0, source="policy")
         started = time.process_time()
         decision = shield.decide(DecisionInput(estimate, command, now))

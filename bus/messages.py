@@ -117,6 +117,28 @@ class StateEstimate:
         for i, (lo, hi) in enumerate(zip(self.lower, self.upper, strict=True)):
             _require(lo <= hi, "bad_value", f"lower[{i}]", f"lower {lo} > upper {hi}")
 
+    @classmethod
+    def around(
+        cls, mean: object, half_widths: object, *, stamp: float, seq: int, valid: bool = True
+    ) -> StateEstimate:
+        """The interval mean +- half_widths (8 each), with a diagonal covariance of
+        (half_widths)^2 and age 0: for tests, benchmarks and tools that start from a box."""
+        centre = [float(v) for v in mean]  # type: ignore[attr-defined]
+        half = [float(v) for v in half_widths]  # type: ignore[attr-defined]
+        return cls(
+            stamp=stamp,
+            seq=seq,
+            mean=tuple(centre),
+            covariance=tuple(
+                tuple(h * h if i == j else 0.0 for j in range(len(half)))
+                for i, h in enumerate(half)
+            ),
+            lower=tuple(c - h for c, h in zip(centre, half, strict=True)),
+            upper=tuple(c + h for c, h in zip(centre, half, strict=True)),
+            valid=valid,
+            age_s=0.0,
+        )
+
 
 @dataclass(frozen=True, kw_only=True)
 class Command:

@@ -181,15 +181,10 @@ def simulated_rate_samples(
 
 
 def _plant_rk4():
-    import importlib
+    """The plant's RK4 over one period and its float ops (imported late: numpy-heavy)."""
+    from shield.plant.simulate import MATH_OPS, rk4_period
 
-    for name in ("shield.plant.simulate", "shield.plant.rollout"):
-        try:
-            module = importlib.import_module(name)
-            return module.rk4_period, module.MATH_OPS
-        except (ImportError, AttributeError):
-            continue
-    raise ImportError("shield.plant's rk4_period is not available")
+    return rk4_period, MATH_OPS
 
 
 @dataclass

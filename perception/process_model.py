@@ -38,15 +38,10 @@ def to_cage_rates(d: np.ndarray) -> np.ndarray:
 
 
 def _plant():
-    import importlib
+    """The plant's RK4 over one period and its float ops (imported late: numpy-heavy)."""
+    from shield.plant.simulate import MATH_OPS, rk4_period
 
-    for name in ("shield.plant.simulate", "shield.plant.rollout"):
-        try:
-            module = importlib.import_module(name)
-            return module.rk4_period, module.MATH_OPS
-        except (ImportError, AttributeError):
-            continue
-    raise ImportError("shield.plant's rk4_period is not available")
+    return rk4_period, MATH_OPS
 
 
 def model_step(s: np.ndarray, command: np.ndarray, dt: float, vehicle) -> np.ndarray:

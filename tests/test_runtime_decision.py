@@ -33,17 +33,7 @@ def policy():
 
 
 def _estimate(mean, now, half=HALF, valid=True) -> StateEstimate:
-    mean = np.asarray(mean, dtype=float)
-    return StateEstimate(
-        stamp=now,
-        seq=1,
-        mean=tuple(mean),
-        covariance=tuple(map(tuple, np.diag(half**2))),
-        lower=tuple(mean - half),
-        upper=tuple(mean + half),
-        valid=valid,
-        age_s=0.0,
-    )
+    return StateEstimate.around(mean, half, stamp=now, seq=1, valid=valid)
 
 
 def _proposal(values, now) -> Command:

@@ -182,16 +182,7 @@ def test_both_engines_approve_a_gentle_proposal_far_from_the_cage() -> None:
     now = time.monotonic()
     mean = np.array([-2.0, 0.0, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0])
     half = np.array([0.02, 0.02, 0.02, 0.02, 0.01, 0.01, 0.01, 0.01])
-    estimate = StateEstimate(
-        stamp=now,
-        seq=1,
-        mean=tuple(mean),
-        covariance=tuple(map(tuple, np.diag(half**2))),
-        lower=tuple(mean - half),
-        upper=tuple(mean + half),
-        valid=True,
-        age_s=0.0,
-    )
+    estimate = StateEstimate.around(mean, half, stamp=now, seq=1)
     proposal = Command.from_values(np.array([0.3, 0, 0, 0]), stamp=now, seq=2, source="policy")
     base = dataclasses.replace(
         load_shield_settings(), horizon_steps=3, deadline_ms=1e6, observation_noise=(0.005,) * 8
