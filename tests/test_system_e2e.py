@@ -38,6 +38,7 @@ class _Watch:
         self.sent: tuple[float, ...] | None = None
         self.nonneutral_seen = False
         self.neutral_since: float | None = None
+        self.samples: list[tuple[float, tuple[float, ...]]] = []  # (received, sent command)
 
     def __call__(self, received) -> None:
         message: Telemetry = received.message
@@ -46,6 +47,7 @@ class _Watch:
         values = message.sent.as_tuple()
         with self.lock:
             self.sent = values
+            self.samples.append((received.received, values))
             if any(abs(v) > 1e-3 for v in values):
                 self.nonneutral_seen = True
                 self.neutral_since = None
@@ -102,12 +104,12 @@ def _log_info(run, supervisor) -> tuple[int, dict]:
 
 
 @pytest.mark.parametrize("victim", ["policy", "perception", "shield"])
-def test_killing_a_node_mid_mission_gives_neutral_within_0_3_s(unshielded, victim) -> None:
+def test_killing_a_node_turns_thrust_to_neutral_within_0_3_s(unshielded, victim) -> None:
+    # Unshielded (passthrough), so that thrust is non-neutral when the node dies. Whether the
+    # vehicle then still touches the cage depends on where the unverified policy had sent it,
+    # so only the timing is asserted here; the shielded test below asserts no collision.
     run, supervisor, runner, watch = unshielded
-    done = {}
-    flight = threading.Thread(
-        target=lambda: done.setdefault("result", runner.fly("kill", START, 12.0)), daemon=True
-    )
+    flight = threading.Thread(target=lambda: runner.fly("kill", START, 8.0), daemon=True)
     flight.start()
     deadline = time.monotonic() + 20.0
     while time.monotonic() < deadline and not watch.nonneutral_seen:
@@ -123,6 +125,26 @@ def test_killing_a_node_mid_mission_gives_neutral_within_0_3_s(unshielded, victi
     # Telemetry is sampled at 10 Hz: neutral within 0.3 s of the kill, plus one sample.
     assert neutral_since - killed_at <= 0.3 + 0.1
     flight.join(timeout=15)
+
+
+@pytest.mark.parametrize("victim", ["policy", "perception", "shield"])
+def test_killing_a_node_of_the_shielded_system_gives_neutral_and_no_collision(
+    shielded, victim
+) -> None:
+    run, supervisor, runner, watch = shielded
+    done = {}
+    flight = threading.Thread(
+        target=lambda: done.setdefault("result", runner.fly("kill", START, 10.0)), daemon=True
+    )
+    flight.start()
+    time.sleep(3.0)  # mid-mission
+    killed_at = time.monotonic()
+    os.killpg(_process_of(supervisor, victim).pid, signal.SIGKILL)
+    flight.join(timeout=20)
+    with watch.lock:
+        after = [values for t, values in watch.samples if t > killed_at + 0.3 + 0.1]
+    assert after, "no telemetry after the kill"
+    assert all(values == (0.0, 0.0, 0.0, 0.0) for values in after), after[:5]
     assert done["result"].outcome != "collision"
 
 
