@@ -39,17 +39,12 @@ TARGET_BATCH_S = 0.1
 TARGET_IBP_RATIO = 10.0
 TARGET_SPEEDUP = 5.0
 
-# the random problem set of tests/test_reach_nn_propagate.py
-PROBLEMS = [
-    (1, (8, 64, 64, 4), ("relu", "relu", "tanh"), 0.05),
-    (2, (4, 32, 32, 32, 2), ("relu", "relu", "relu", "affine"), 0.2),
-    (3, (3, 256, 2), ("relu", "affine"), 0.1),
-    (4, (2, 20, 20, 1), ("tanh", "tanh", "tanh"), 0.3),
-    (5, (2, 20, 20, 1), ("sigmoid", "sigmoid", "sigmoid"), 0.5),
-    (6, (5, 48, 48, 48, 48, 3), ("relu", "tanh", "sigmoid", "relu", "affine"), 0.05),
-    (7, (6, 128, 128, 1), ("sigmoid", "relu", "tanh"), 0.02),
-    (8, (4, 16, 16, 1), ("relu", "relu", "relu"), 1.5),
-]
+
+def _soundness_problems() -> list:
+    """The random problem set of tests/test_reach_nn_propagate.py (one definition)."""
+    from tests.test_reach_nn_propagate import PROBLEMS
+
+    return PROBLEMS
 
 
 def _one_core() -> str:
@@ -164,7 +159,7 @@ def _actor_rows(quick: bool) -> tuple[list[str], dict[str, float]]:
 
 def _problem_rows() -> list[str]:
     rows = []
-    for seed, sizes, activations, half_width in PROBLEMS:
+    for seed, sizes, activations, half_width in _soundness_problems():
         network = random_network(seed, sizes, activations)
         lo, hi = _boxes(100 + seed, sizes[0], 20, half_width)
         ibp_lo, ibp_hi = interval_bounds(network, lo, hi)

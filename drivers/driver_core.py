@@ -13,7 +13,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from typing import Any
+from typing import Any, Self
 
 from drivers.command_gate import CommandGate, GateOutput
 from drivers.manual_control import ManualControl
@@ -68,7 +68,20 @@ class DriverCore:
     def _describe_link(self) -> str:
         return self.settings.connection
 
+    def start(self) -> None:
+        raise NotImplementedError
+
+    def stop(self) -> None:
+        raise NotImplementedError
+
     # -- the shared interface --------------------------------------------------------------
+
+    def __enter__(self) -> Self:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
 
     def submit_command(
         self, surge: float, sway: float, heave: float, yaw: float, stamp: float | None = None

@@ -41,6 +41,14 @@ _UDP_PEER_TIMEOUT_S = 10.0
 _SCHEMES = ("tcp", "tcpin", "udpin", "udpout", "udp", "serial")
 
 
+def _close_quietly(selector: object, sock: socket.socket) -> None:
+    """Close a link's selector and socket; closing never fails (the link is going anyway)."""
+    with contextlib.suppress(Exception):
+        selector.close()  # type: ignore[attr-defined]
+    with contextlib.suppress(OSError):
+        sock.close()
+
+
 class TransportError(ValueError):
     """A connection string is malformed or names something we cannot open."""
 
@@ -155,10 +163,7 @@ class _TcpClient:
             raise LinkDownError(f"{self.endpoint}: {err}") from err
 
     def close(self) -> None:
-        with contextlib.suppress(Exception):
-            self._selector.close()
-        with contextlib.suppress(OSError):
-            self._sock.close()
+        _close_quietly(self._selector, self._sock)
 
 
 class _Udp:
@@ -220,10 +225,7 @@ class _Udp:
                         raise LinkDownError(f"{self.endpoint}: {err}") from err
 
     def close(self) -> None:
-        with contextlib.suppress(Exception):
-            self._selector.close()
-        with contextlib.suppress(OSError):
-            self._sock.close()
+        _close_quietly(self._selector, self._sock)
 
 
 class _TcpServer:

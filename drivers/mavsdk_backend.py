@@ -129,13 +129,6 @@ class MavsdkDriver(DriverCore):
             self._mavsdk = None
             self._direct = None
 
-    def __enter__(self) -> MavsdkDriver:
-        self.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-
     # -- public API ------------------------------------------------------------------------
 
     def arm(self) -> None:

@@ -90,13 +90,6 @@ class PymavlinkDriver(DriverCore):
                 self._transport.close()
                 self._transport = None
 
-    def __enter__(self) -> PymavlinkDriver:
-        self.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-
     # -- public API ------------------------------------------------------------------------
 
     def arm(self) -> None:
