@@ -4,9 +4,12 @@
 
 Times `network_output_bounds` on a 2x64 and a 2x256 ReLU actor (8 inputs, 4 outputs, tanh
 output; seeded random weights) for one box and for a batch of 1,000 boxes (half-width 0.05),
-in the optimized and the plain POLAR mode, median over repeated runs; reports the bound widths
-against interval bound propagation (IBP) and the POLAR mode, and the mean width ratios over
-the random problem set of the soundness tests. Writes benchmarks/results/nn_bounds.md.
+in the optimized and the plain POLAR mode (the paper's baseline: a Bernstein fit with the
+sampled error bound for every neuron), median over repeated runs, all in one run of this
+script; reports the bound widths against interval bound propagation (IBP) and the POLAR mode,
+the same with one symbol cap for both modes and other sampling steps m, and the mean width
+ratios over the random problem set of the soundness tests. Writes
+benchmarks/results/nn_bounds.md.
 """
 
 from __future__ import annotations
@@ -144,17 +147,58 @@ def _actor_rows(quick: bool) -> tuple[list[str], dict[str, float]]:
             figures[f"{key} ibp"] = ibp_ratio
             figures[f"{key} speedup one"] = one_pol / one_opt
             figures[f"{key} speedup batch"] = batch_pol / batch_opt
+            figures[f"{key} speedup one cpu"] = one_pol_cpu / one_opt_cpu
+            figures[f"{key} speedup batch cpu"] = batch_pol_cpu / batch_opt_cpu
+            figures[f"{key} no wider"] = float(no_wider)
             rows.append(
                 f"| {key} | {one_opt * 1e3:.3f} ({one_opt_cpu * 1e3:.3f}) "
-                f"| {one_pol * 1e3:.3f} ({one_pol_cpu * 1e3:.3f}) | {one_pol / one_opt:.2f} "
+                f"| {one_pol * 1e3:.3f} ({one_pol_cpu * 1e3:.3f}) "
+                f"| {one_pol / one_opt:.2f} ({one_pol_cpu / one_opt_cpu:.2f}) "
                 f"| {batch_opt * 1e3:.1f} ({batch_opt_cpu * 1e3:.1f}) "
                 f"| {batch_pol * 1e3:.1f} ({batch_pol_cpu * 1e3:.1f}) "
-                f"| {batch_pol / batch_opt:.2f} "
+                f"| {batch_pol / batch_opt:.2f} ({batch_pol_cpu / batch_opt_cpu:.2f}) "
                 f"| {ibp_ratio:.2f} | {polar_ratio:.4f} | {'yes' if no_wider else 'NO'} "
                 f"| {'yes' if sound else 'NO'} |"
             )
             print(rows[-1], flush=True)
     return rows, figures
+
+
+def _variant_rows(quick: bool) -> list[str]:
+    """1,000 boxes at D = 1: POLAR mode with the optimized mode's symbol cap (isolates eq. 6
+    and the exact chord error from the symbol count), and POLAR with other sampling steps."""
+    from shield.reach.nn_reach import OPTIMIZED_MAX_NEW_SYMBOLS
+
+    runs = 3 if quick else 7
+    rows = []
+    lo, hi = _boxes(2, 8, N_BATCH, HALF_WIDTH)
+    for width in (64, 256):
+        network = random_network(0, (8, width, width, 4), ("relu", "relu", "tanh"))
+        optimized = NetworkReachSettings(2, 1, "optimized")
+        opt_lo, opt_hi = network_output_bounds(network, lo, hi, optimized)
+        opt_time = _median_seconds(partial(network_output_bounds, network, lo, hi, optimized), runs)
+        variants = [
+            (f"polar, cap {OPTIMIZED_MAX_NEW_SYMBOLS} (as optimized), m = 32",
+             NetworkReachSettings(2, 1, "polar", max_new_symbols=OPTIMIZED_MAX_NEW_SYMBOLS)),
+            ("polar, m = 8", NetworkReachSettings(2, 1, "polar", sampling_steps=8)),
+            ("polar (default), m = 32", NetworkReachSettings(2, 1, "polar")),
+            ("polar, m = 128", NetworkReachSettings(2, 1, "polar", sampling_steps=128)),
+        ]  # fmt: skip
+        for label, settings in variants:
+            pol_lo, pol_hi = network_output_bounds(network, lo, hi, settings)
+            pol_time = _median_seconds(
+                partial(network_output_bounds, network, lo, hi, settings), runs
+            )
+            ratio = float(np.mean((pol_hi - pol_lo) / (opt_hi - opt_lo)))
+            no_wider = bool(np.all(opt_hi - opt_lo <= (pol_hi - pol_lo) * (1 + 1e-9)))
+            rows.append(
+                f"| 2x{width} | {label} | {pol_time[0] * 1e3:.1f} ({pol_time[1] * 1e3:.1f}) "
+                f"| {opt_time[0] * 1e3:.1f} ({opt_time[1] * 1e3:.1f}) "
+                f"| {pol_time[0] / opt_time[0]:.2f} ({pol_time[1] / opt_time[1]:.2f}) "
+                f"| {ratio:.4f} | {'yes' if no_wider else 'NO'} |"
+            )
+            print(rows[-1], flush=True)
+    return rows
 
 
 def _problem_rows() -> list[str]:
@@ -174,7 +218,8 @@ def _problem_rows() -> list[str]:
             width = opt[1] - opt[0]
             vs_ibp = np.mean(width / (ibp_hi - ibp_lo))
             vs_polar = np.mean(width / (pol[1] - pol[0]))
-            cells.append(f"{vs_ibp:.3f} | {vs_polar:.3f}")
+            no_wider = np.all(width <= (pol[1] - pol[0]) * (1 + 1e-9))
+            cells.append(f"{vs_ibp:.3f} | {vs_polar:.3f} {'' if no_wider else '(WIDER)'}")
         arch = " -> ".join(str(s) for s in sizes) + " " + "/".join(activations)
         rows.append(f"| {seed} | {arch} | {half_width} | {cells[0]} | {cells[1]} |")
         print(rows[-1], flush=True)
@@ -215,21 +260,35 @@ def main(argv: list[str] | None = None) -> int:
     pinning = _one_core()
     machine = _machine()
     date = _datetime.datetime.now(_datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    load_start = os.getloadavg()
+    started = time.perf_counter()
     actor_rows, figures = _actor_rows(quick)
+    variant_rows = _variant_rows(quick)
     problem_rows = _problem_rows()
     smooth_rows = _smooth_rows()
+    elapsed = time.perf_counter() - started
     one = figures["2x64 K=2 D=1 one"]
     one_cpu = figures["2x64 K=2 D=1 one cpu"]
     batch = figures["2x64 K=2 D=1 batch"]
     batch_cpu = figures["2x64 K=2 D=1 batch cpu"]
     load = os.getloadavg()
     ibp = figures["2x64 K=2 D=1 ibp"]
-    speed_one = figures["2x64 K=2 D=1 speedup one"]
-    speed_batch = figures["2x64 K=2 D=1 speedup batch"]
-    speed_d2 = figures["2x64 K=2 D=2 speedup batch"]
 
     def verdict(ok: bool) -> str:
         return "met" if ok else "NOT met"
+
+    speed_lines = []
+    for key in ("2x64 K=2 D=1", "2x256 K=2 D=1", "2x64 K=2 D=2", "2x256 K=2 D=2"):
+        speeds = [figures[f"{key} speedup {case}"] for case in ("one", "batch")]
+        speeds_cpu = [figures[f"{key} speedup {case} cpu"] for case in ("one", "batch")]
+        ok = min(speeds) >= TARGET_SPEEDUP and figures[f"{key} no wider"] == 1.0
+        speed_lines.append(
+            f"  - {key}: one box {speeds[0]:.2f}x (CPU {speeds_cpu[0]:.2f}x), 1,000 boxes"
+            f" {speeds[1]:.2f}x (CPU {speeds_cpu[1]:.2f}x), bounds no wider:"
+            f" {'yes' if figures[f'{key} no wider'] == 1.0 else 'NO'} -> {verdict(ok)}"
+        )
+    batch_256 = figures["2x256 K=2 D=1 batch"]
+    batch_256_cpu = figures["2x256 K=2 D=1 batch cpu"]
 
     runs = (
         "quick: 30 / 3"
@@ -239,34 +298,52 @@ def main(argv: list[str] | None = None) -> int:
     lines = [
         "# nn-bounds benchmark",
         "",
-        "Reproduce: `.venv/bin/python -m benchmarks.bench_nn_bounds` (seeded; `--quick` for fewer"
-        " runs).",
+        "Reproduce: `OPENBLAS_NUM_THREADS=1 .venv/bin/python -m benchmarks nn_bounds` (seeded;"
+        " `-- --quick` for fewer runs). Every figure below is from ONE run of the script.",
         "",
         f"- Machine: {machine}, {os.cpu_count()} cores; run {pinning}, one BLAS thread.",
-        f"- Date: {date}. Runs: median of {runs}.",
-        "- The machine was shared with 7 other engineers' work while measuring (load average"
-        f" {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} on 2 cores at the end): absolute times are"
-        " noisy; the CPU-time medians (in parentheses) leave out time given to other"
+        f"- Date: {date}; the run took {elapsed:.0f} s. Runs: median of {runs}.",
+        "- The machine was shared with other engineers' work while measuring (load average"
+        f" {load_start[0]:.1f} / {load_start[1]:.1f} / {load_start[2]:.1f} at the start,"
+        f" {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} at the end, on 2 cores): absolute"
+        " times are noisy; the CPU-time medians (in parentheses) leave out time given to other"
         " processes; ratios within one run are fairer.",
         "- Problem: random seeded actor 8 -> W relu -> W relu -> 4 tanh, input boxes of half-width"
         f" {HALF_WIDTH}, centres uniform in [-1, 1]^8; 1 box and a batch of {N_BATCH} boxes.",
         "- K = Taylor order, D = Bernstein order. D = 1 keeps every model linear (fast path"
         " `nn_linear`); D = 2 is the generic Taylor-model path.",
+        "- Modes. polar = PLAIN POLAR, the paper's baseline: every neuron (stable or not) gets the"
+        " Bernstein fit and the paper's sampled error bound BernErr (m = 32 cell centres),"
+        " made rigorous with the true Lipschitz constant of act - fit; I = [-eps, eps]; every"
+        " fitted neuron's remainder a symbol. optimized = eq. 6 (stable ReLU neurons skip the"
+        " fit and its sampling: 0 or the input model) plus a second improvement for the"
+        " straddling ones: the exact one-sided ReLU fit error (no sampling), half as wide as"
+        " the symmetric sampled one; new symbols capped at 128 per box and layer (no effect on"
+        " these actors). Why this baseline: the paper compares eq. 6 against POLAR and"
+        " attributes the speed-up to skipping the Bernstein sampling of stable neurons, so the"
+        " POLAR mode samples every neuron (POLAR_Tool's own code returns 0 without sampling for"
+        " stable ReLU intervals; the paper's description is followed). Before this change the"
+        " POLAR mode already used the optimized mode's exact chord error and unsampled fits,"
+        " which is why it used to be only 1.5-2.5x slower and exactly as wide.",
         "",
-        "## Targets (2x64 actor, default settings K=2, D=1)",
+        "## Targets",
         "",
-        f"- one box < 0.3 ms: wall median {one * 1e3:.3f} ms, {verdict(one < TARGET_ONE_BOX_S)};"
-        f" CPU-time median {one_cpu * 1e3:.3f} ms, {verdict(one_cpu < TARGET_ONE_BOX_S)}",
-        f"- 1,000 boxes < 0.1 s: wall median {batch:.4f} s, {verdict(batch < TARGET_BATCH_S)};"
-        f" CPU-time median {batch_cpu:.4f} s, {verdict(batch_cpu < TARGET_BATCH_S)}",
-        f"- >= 10x tighter than IBP at half-width 0.05: {ibp:.2f}x, {verdict(ibp >= 10)}",
-        f"- optimized >= 5x faster than POLAR mode, bounds no wider: {speed_one:.2f}x (one box),"
-        f" {speed_batch:.2f}x (1,000 boxes) at D=1, {verdict(speed_batch >= TARGET_SPEEDUP)};"
-        f" at D=2 {speed_d2:.2f}x (1,000 boxes). Bounds no wider: see the table.",
+        f"- one box through 2x64 (K=2, D=1) < 0.3 ms: wall median {one * 1e3:.3f} ms,"
+        f" {verdict(one < TARGET_ONE_BOX_S)}; CPU-time median {one_cpu * 1e3:.3f} ms,"
+        f" {verdict(one_cpu < TARGET_ONE_BOX_S)}",
+        f"- 1,000 boxes through 2x64 < 0.1 s: wall median {batch:.4f} s,"
+        f" {verdict(batch < TARGET_BATCH_S)}; CPU-time median {batch_cpu:.4f} s,"
+        f" {verdict(batch_cpu < TARGET_BATCH_S)}",
+        f"- 2x256, 1,000 boxes (D=1; brief: well under 0.5 s): wall median {batch_256:.3f} s,"
+        f" CPU-time median {batch_256_cpu:.3f} s",
+        f"- >= 10x tighter than IBP at half-width 0.05 (2x64): {ibp:.2f}x, {verdict(ibp >= 10)}",
+        "- optimized >= 5x faster than the POLAR mode on the same problems, bounds no wider"
+        " (wall-clock ratio; CPU-time ratio in parentheses):",
+        *speed_lines,
         "",
         "## Actors: median seconds and width ratios",
         "",
-        "Times: wall-clock median (CPU-time median).",
+        "Times: wall-clock median (CPU-time median); speed-up = polar / optimized.",
         "",
         "| actor, orders | one box opt [ms] | one box polar [ms] | speed-up | 1,000 opt [ms] "
         "| 1,000 polar [ms] | speed-up | IBP width / opt | polar width / opt "
@@ -274,10 +351,21 @@ def main(argv: list[str] | None = None) -> int:
         "|---|---|---|---|---|---|---|---|---|---|---|",
         *actor_rows,
         "",
+        "## Where the speed-up comes from (1,000 boxes, K=2, D=1)",
+        "",
+        "The POLAR mode with the optimized mode's symbol cap (so both carry at most as many"
+        " symbols: the rest of the speed-up is eq. 6 and the unsampled chord error), and with"
+        " other sampling steps m (its cost and width depend on m; the default is 32).",
+        "",
+        "| actor | POLAR variant | polar [ms] | optimized [ms] | speed-up | polar width / opt "
+        "| opt no wider |",
+        "|---|---|---|---|---|---|---|",
+        *variant_rows,
+        "",
         "## Tightness on the soundness-test problems (mean over 20 boxes and all outputs)",
         "",
         "Optimized-mode width divided by the IBP width and by the POLAR-mode width"
-        " (< 1 = tighter).",
+        " (< 1 = tighter; (WIDER) would mark a box and output where optimized is wider).",
         "",
         "| seed | network | half-width | D=1 vs IBP | D=1 vs polar | D=2 vs IBP | D=2 vs polar |",
         "|---|---|---|---|---|---|---|",
@@ -291,11 +379,14 @@ def main(argv: list[str] | None = None) -> int:
         "|---|---|---|---|",
         *smooth_rows,
         "",
-        "Notes: on small sigmoid/tanh networks with small weights, IBP is nearly exact and the"
-        " Taylor-model bound is about as wide (the fit errors add to a range IBP already gets"
-        " right). The three-case law saves most where many neurons are stable and the fits are"
-        " costly (D >= 2, large batches); at D = 1 every fit is a cheap chord and the per-call"
-        " overhead dominates, so the speed-up is small.",
+        "Notes: the POLAR mode's cost is the fit and the m-point sampling of every neuron of"
+        " every box (and one symbol per neuron); the optimized mode fits only the straddling"
+        " ReLU neurons and samples none."
+        " Fresh symbols stay sparse (one owning neuron each) until the next affine map, which"
+        " turns them into scaled columns of W instead of a matrix product over more columns:"
+        " that, not the cap, is what makes the 2x256 batch fast. On small sigmoid/tanh"
+        " networks with small weights IBP is nearly exact and the Taylor-model bound is about"
+        " as wide.",
         "",
     ]
     RESULTS.parent.mkdir(parents=True, exist_ok=True)

@@ -69,6 +69,33 @@ def _collides_within(shield, lo, hi, proposal, rng) -> bool:
     return bool(result.collided.any())
 
 
+def _fast_reach_only(shield, states, proposals) -> dict:
+    """CPU ms of ONE fast_reach batch per input in a fixed layout (the decision's rows vary
+    with the shield's configuration): the proposal then the policy, the proposal then each
+    held fallback, each held fallback from step 1; horizon_steps steps."""
+    from shield.runtime.fast_reach import fast_reach
+
+    held = [np.asarray(f.command, dtype=float) for f in shield.settings.fallbacks
+            if getattr(f, "kind", "held") == "held"]  # fmt: skip
+    rows = 1 + 2 * len(held)
+    cpu, verified = [], 0
+    for state, proposal in zip(states, proposals, strict=True):
+        first = np.vstack([proposal] * (1 + len(held)) + held)
+        later = np.vstack([proposal] + held + held)
+        use_network = np.zeros(rows, dtype=bool)
+        use_network[0] = True
+        started = time.process_time()
+        result = fast_reach(shield.dynamics, shield.network,
+                            np.tile(state - HALF_WIDTHS, (rows, 1)),
+                            np.tile(state + HALF_WIDTHS, (rows, 1)), first, use_network,
+                            shield.settings.horizon_steps, shield.settings.control_period_s,
+                            shield.settings.noise_array, shield.collision.hook.check_batch,
+                            shield.fast_settings, later_control=later)  # fmt: skip
+        cpu.append((time.process_time() - started) * 1e3)
+        verified += int(result.verified.sum())
+    return {"cpu": np.asarray(cpu), "rows": rows, "verified": verified}
+
+
 def _option(argv: list[str], name: str, default: str) -> str:
     return argv[argv.index(name) + 1] if name in argv else default
 
@@ -137,6 +164,7 @@ def main(argv: list[str] | None = None) -> int:
         base = _run(dataclasses.replace(settings, engine=other), states[:baseline],
                     proposals[:baseline])  # fmt: skip
         rows.append(_row(other, base, "not measured"))
+    fixed = _fast_reach_only(run["shield"], states, proposals)
     load_after = os.getloadavg()
     machine = platform.processor() or platform.machine()
     lines = [
@@ -162,6 +190,16 @@ def main(argv: list[str] | None = None) -> int:
         "| approve | veto | fail closed | neutral unverified | false vetoes |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         *rows,
+        "",
+        f"fast_reach alone, fixed batch ({fixed['rows']} rows: the proposal then the policy, "
+        "the proposal then each held fallback, each held fallback from step 1; "
+        f"{settings.horizon_steps} steps; same inputs): CPU p50 "
+        f"{np.percentile(fixed['cpu'], 50):.1f} ms, p99 {np.percentile(fixed['cpu'], 99):.1f}, "
+        f"max {fixed['cpu'].max():.1f}; rows verified {fixed['verified']} of "
+        f"{fixed['rows'] * len(states)}. Before FAST's 14:00-15:00 changes, measured the same "
+        "way on the first 300 of these inputs at load ~8: p50 3.3, p99 26.7, max 31.4 ms, 147 of "
+        "2700 rows verified (now, same 300 and load: p50 2.6, p99 37.1 ms, 181 rows: more rows "
+        "survive to step 10, where a step costs ~3.5 ms).",
         "",
         "Target: p99 < 20 ms. A false veto: a veto (or deadline fail-closed) for which none of "
         f"{FALSE_VETO_SAMPLES} sampled trajectories (proposal at step 1, then the policy seeing "

@@ -33,6 +33,20 @@ def test_prepared_run_points_every_node_at_its_own_ports(tmp_path) -> None:
     assert [n["name"] for n in launch["node"]][0] == "router"
 
 
+def test_prepared_hil_run_has_no_stub_and_a_telemetry_camera(tmp_path) -> None:
+    run = prepare_run(tmp_path / "h", shield_on=True, vehicle_connection="udpin:0.0.0.0:14550")
+    read = lambda name: tomllib.loads((run.configs / name).read_text())  # noqa: E731
+    driver, camera, perception = read("driver.toml"), read("camera.toml"), read("perception.toml")
+    assert driver["driver"]["connection"] == "udpin:0.0.0.0:14550"
+    rate = read("hil.toml")["link"]["telemetry_rate_hz"]
+    assert driver["node"]["telemetry_rate_hz"] == rate
+    assert driver["telemetry_rates_hz"]["LOCAL_POSITION_NED"] == rate
+    assert camera["synthetic"]["pose_source"] == "telemetry"
+    assert perception["sensors"]["dvl"] is False and perception["sensors"]["gyro"] is True
+    names = [n["name"] for n in tomllib.loads(run.launch_file.read_text())["node"]]
+    assert "sim" not in names and "camera" in names and "driver" in names
+
+
 def test_summary_counts_outcomes_vetoes_and_decision_times() -> None:
     results = [
         MissionResult("a", (0.0,) * 8, "docked", 3.0, vetoes=2, decision_ms=[1.0, 3.0]),
@@ -49,7 +63,9 @@ def test_summary_counts_outcomes_vetoes_and_decision_times() -> None:
         ["demo", "--missions", "0"],
         ["demo", "--mission-timeout", "0.1"],
         ["demo", "--no-shield", "--shield-only"],
-        ["demo", "--vehicle", "tcp:127.0.0.1:5760"],
+        ["demo", "--vehicle", "tcp:127.0.0.1"],
+        ["demo", "--vehicle", "bogus:127.0.0.1:5760"],
+        ["demo", "--vehicle", "tcpin:127.0.0.1:5760"],
     ],
 )
 def test_bad_demo_arguments_exit_2(argv, capsys) -> None:

@@ -196,17 +196,19 @@ def test_a_committed_plan_is_continued_only_for_the_periods_it_covers(policy) ->
     assert first.verdict == "approve" and first.verified
     assert shield._plan is not None  # a backup plan was verified and committed
     plan_command = tuple(shield._plan.command)
-    # An estimate too wide to verify anything: the plan proven by the first decision goes on
-    # for the N - 1 periods it covers, then neutral with an alarm.
-    wide = np.array([0.5, 0.5, 0.5, 0.5, 0.6, 0.6, 0.6, 0.6])
+    # the plan covers the periods after the first that it was proven for (N <= P <= plan_steps)
+    covered = shield._plan.steps_left
+    assert shield.settings.horizon_steps - 1 <= covered <= shield.settings.plan_steps - 1
+    # An estimate too wide to verify anything (it reaches the cage walls): the plan proven by
+    # the first decision goes on for the periods it covers, then neutral with an alarm.
+    wide = np.array([1.9, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0])
     sent = []
-    for k in range(1, shield.settings.horizon_steps + 1):
+    for k in range(1, covered + 2):
         t = now + 0.1 * k
         decision = shield.decide(
             DecisionInput(_estimate(FAR, t, half=wide), _proposal([0.3, 0, 0, 0], t), t)
         )
         sent.append((decision.fallback, decision.sent.as_tuple(), decision.verified))
-    covered = shield.settings.horizon_steps - 1
     for fallback, command, verified in sent[:covered]:
         assert fallback.startswith("plan:") and verified
         assert command == pytest.approx(plan_command)

@@ -113,14 +113,18 @@ def _simulated(x0, first, network, noise, steps, params, rng) -> np.ndarray:
 
 
 @pytest.mark.parametrize(
-    ("centre", "halvings"),
+    ("centre", "halvings", "order"),
     [
-        ([-1.6, 0.25, 0.05, 0.15, 0.25, 0.0, 0.0, 0.05], 0),
-        ([-0.9, -0.2, 0.0, -0.1, 0.3, 0.05, 0.0, -0.05], 0),
-        ([-0.9, -0.2, 0.0, -0.1, 0.3, 0.05, 0.0, -0.05], 1),  # unvalidated steps halved
+        ([-1.6, 0.25, 0.05, 0.15, 0.25, 0.0, 0.0, 0.05], 0, 3),
+        ([-1.6, 0.25, 0.05, 0.15, 0.25, 0.0, 0.0, 0.05], 0, 2),
+        ([-0.9, -0.2, 0.0, -0.1, 0.3, 0.05, 0.0, -0.05], 0, 3),
+        ([-0.9, -0.2, 0.0, -0.1, 0.3, 0.05, 0.0, -0.05], 1, 3),  # unvalidated steps halved
+        ([-0.9, -0.2, 0.0, -0.1, 0.3, 0.05, 0.0, -0.05], 1, 2),
     ],
 )
-def test_reach_boxes_contain_simulated_trajectories_of_the_shipped_actor(centre, halvings) -> None:
+def test_reach_boxes_contain_simulated_trajectories_of_the_shipped_actor(
+    centre, halvings, order
+) -> None:
     """10^3+ trajectories of the real BlueROV2 loop (shipped actor, noisy observations, and a
     held fallback) stay inside every whole-period box, between sampling instants too."""
     params, cage = load_vehicle(), load_cage()
@@ -141,7 +145,7 @@ def test_reach_boxes_contain_simulated_trajectories_of_the_shipped_actor(centre,
         0.1,
         noise,
         CageCollisionCheck(cage).check_batch,
-        FastReachSettings(max_halvings=halvings),
+        FastReachSettings(max_halvings=halvings, order=order),
     )
     assert result.steps_done[1] == 10 and result.verified[1]  # back-off from 1-2 m is safe
     assert np.all(np.isfinite(result.period_lower[0, 0]))  # the proposal's step 1 is bounded

@@ -3,12 +3,20 @@
 `prepare_run(run_dir, shield_on)` copies configs/ into the run folder and points the copy at
 free ports (bus router, the stub's MAVLink), the driver at the stub (MANUAL, armed on start),
 the recorder at the run folder, and, for the baseline, the shield node at passthrough.
+With a vehicle connection (hardware in the loop, shield/demo/hil.py) no sim node runs: the
+driver connects to the vehicle, the camera renders from its reported pose in a virtual cage
+(camera.toml [synthetic] pose_source = "telemetry"), the pose telemetry runs at hil.toml
+[link] telemetry_rate_hz (its age adds to the estimate's), and perception's DVL fusion is off:
+perception turns the DVL's NED velocity into the cage frame with a fixed cage_heading_deg,
+while the virtual cage's heading changes with every mission (the gyro stays on: the yaw rate
+does not depend on the cage).
 `running_system(...)` starts every node as its own process and stops them all on exit.
 """
 
 from __future__ import annotations
 
 import contextlib
+import json
 import re
 import shutil
 from collections.abc import Iterator
@@ -78,7 +86,7 @@ def prepare_run(folder: Path, shield_on: bool, vehicle_connection: str | None = 
     _edit(configs / "sim.toml", ("sim", "mavlink", f'"tcpin:127.0.0.1:{mavlink_port}"'))
     _edit(
         configs / "driver.toml",
-        ("driver", "connection", f'"{connection}"'),
+        ("driver", "connection", json.dumps(connection)),
         ("node", "mode", '"MANUAL"'),
         ("node", "arm_on_start", "true"),
     )
@@ -86,6 +94,18 @@ def prepare_run(folder: Path, shield_on: bool, vehicle_connection: str | None = 
     _edit(
         configs / "shield.toml", ("node", "passthrough", "true" if shield_on is False else "false")
     )
+    if vehicle_connection:
+        from shield.demo.hil import load_hil_settings
+
+        rate = repr(load_hil_settings(configs / "hil.toml").telemetry_rate_hz)
+        _edit(configs / "camera.toml", ("synthetic", "pose_source", '"telemetry"'))
+        _edit(configs / "perception.toml", ("sensors", "dvl", "false"))
+        _edit(
+            configs / "driver.toml",
+            ("node", "telemetry_rate_hz", rate),
+            ("telemetry_rates_hz", "ATTITUDE", rate),
+            ("telemetry_rates_hz", "LOCAL_POSITION_NED", rate),
+        )
     nodes = [n for n in NODES if not (n == "sim" and vehicle_connection)]
     lines = ['bus = "bus.toml"', "stop_timeout_s = 5.0", 'on_exit = "keep_running"', ""]
     for name in nodes:

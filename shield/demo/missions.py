@@ -5,6 +5,12 @@ state; the sim node moves the vehicle there and tags its SimTruth with the missi
 perception node restarts its filter. The mission ends at the first docked or collided truth,
 or at the timeout, with a MissionEvent "end" carrying the outcome (the reliability tool reads
 both from the log).
+
+Hardware in the loop (`hil=True`): a real vehicle cannot be moved. The camera node places the
+virtual cage so that the vehicle's reported pose is the drawn (x, y, z, psi) and tags its
+sim/truth (the reported pose in that cage) with the mission id; the velocities are whatever the
+vehicle has, so the start event carries the drawn pose with the body velocities (u, v, w, r)
+of the latest driver/telemetry (shield.demo.hil.body_velocities).
 """
 
 from __future__ import annotations
@@ -16,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bus import keys
-from bus.messages import MissionEvent, ShieldDecision, SimTruth
+from bus.messages import MissionEvent, ShieldDecision, SimTruth, Telemetry
 
 __all__ = ["MissionResult", "MissionRunner", "summarise"]
 
@@ -38,9 +44,10 @@ class MissionResult:
 class MissionRunner:
     """Publishes mission events and watches sim truth and shield decisions (one bus session)."""
 
-    def __init__(self, session, vehicle: str) -> None:
+    def __init__(self, session, vehicle: str, hil: bool = False) -> None:
         from bus.pubsub import Publisher, Subscriber
 
+        self.hil = hil
         self._lock = threading.Lock()
         self._current: MissionResult | None = None
         self._truth: SimTruth | None = None
@@ -51,6 +58,8 @@ class MissionRunner:
                 session, keys.key(vehicle, keys.SHIELD_DECISION), ShieldDecision, self._on_decision
             ),
         ]
+        self._telemetry = Subscriber(session, keys.key(vehicle, keys.DRIVER_TELEMETRY), Telemetry)
+        self._subs.append(self._telemetry)
 
     def _on_truth(self, received) -> None:
         with self._lock:
@@ -80,9 +89,21 @@ class MissionRunner:
             time.sleep(0.05)
         return False
 
+    def reported_velocities(self) -> tuple[float, float, float, float] | None:
+        """(u, v, w, r) of the latest driver telemetry, None when it reports no pose."""
+        from shield.demo.hil import HilSettings, body_velocities, reported_pose
+
+        got = self._telemetry.latest()
+        pose = reported_pose(got.message, HilSettings()) if got is not None else None
+        return None if pose is None or isinstance(pose, str) else body_velocities(pose)
+
     def fly(self, mission_id: str, initial_state: np.ndarray, timeout_s: float) -> MissionResult:
-        """Fly one mission from `initial_state` (8,) and return its result."""
+        """Fly one mission from `initial_state` (8,) and return its result (HIL: the drawn
+        pose with the vehicle's own velocities, see the module docstring)."""
         state = tuple(float(v) for v in initial_state)
+        if self.hil:
+            velocities = self.reported_velocities()
+            state = state[:4] + (velocities if velocities is not None else state[4:])
         result = MissionResult(mission_id, state, "timeout", 0.0)
         start_event = MissionEvent(
             stamp=time.monotonic(),

@@ -97,13 +97,20 @@ def _decisions(path: Path, decisions: list[dict]) -> None:
 
 
 def write_report(
-    out: Path, summaries: dict[str, dict], results: dict[str, list[MissionResult]]
+    out: Path,
+    summaries: dict[str, dict],
+    results: dict[str, list[MissionResult]],
+    hil_note: str | None = None,
 ) -> Path:
-    """Write out/report.md (+ PNGs and summary.json); return the report's path."""
+    """Write out/report.md (+ PNGs and summary.json); return the report's path.
+
+    hil_note: the line marking a hardware-in-the-loop run (None: the stub)."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summaries, indent=2))
     _trajectories(out / "trajectories.png", results)
-    lines = ["# rovshield demo", "", "| | " + " | ".join(summaries) + " |"]
+    title = "# rovshield demo (hardware in the loop)" if hil_note else "# rovshield demo"
+    lines = [title, ""] + ([f"**{hil_note}**", ""] if hil_note else [])
+    lines.append("| | " + " | ".join(summaries) + " |")
     lines.append("|---|" + "---|" * len(summaries))
     for row in ("missions", "docked", "collisions", "timeouts", "vetoes"):
         lines.append(f"| {row} | " + " | ".join(str(s[row]) for s in summaries.values()) + " |")

@@ -14,7 +14,7 @@ import numpy as np
 from shield.demo.launch import prepare_run, running_system
 from shield.demo.missions import MissionResult, MissionRunner, summarise
 
-__all__ = ["DemoError", "fly_configuration", "run_demo"]
+__all__ = ["DemoError", "fly_configuration", "hil_note", "run_demo"]
 
 
 class DemoError(RuntimeError):
@@ -47,11 +47,18 @@ def fly_configuration(
         except BusConnectError as err:
             raise DemoError(f"cannot reach the bus router: {err}") from err
         with session:
-            runner = MissionRunner(session, load_bus_config(run.bus_config).vehicle)
+            vehicle_name = load_bus_config(run.bus_config).vehicle
+            runner = MissionRunner(session, vehicle_name, hil=vehicle is not None)
             try:
                 if not runner.wait_for_truth(60.0):
                     dead = [name for name, code in supervisor.exited()]
-                    raise DemoError(f"no sim truth within 60 s (exited nodes: {dead or 'none'})")
+                    what = (
+                        f"no reported pose from the vehicle at {vehicle} in the virtual cage "
+                        "(does it stream LOCAL_POSITION_NED and ATTITUDE? camera health says)"
+                        if vehicle
+                        else "no sim truth"
+                    )
+                    raise DemoError(f"{what} within 60 s (exited nodes: {dead or 'none'})")
                 time.sleep(3.0)  # let the driver arm and perception lock on
                 for i, state in enumerate(initial_states):
                     mission_id = f"{'shield' if shield_on else 'noshield'}-{i:03d}"
@@ -77,11 +84,22 @@ def _cell(value: object) -> str:
     return f"{value:.1f}" if isinstance(value, float) else str(value)
 
 
-def _table(summaries: dict[str, dict]) -> str:
+def hil_note(vehicle: str | None) -> str | None:
+    """The line that marks a hardware-in-the-loop run's results (None for the stub)."""
+    if vehicle is None:
+        return None
+    return (
+        f"HIL: vehicle {vehicle}; docked / collided judged from its reported pose in a virtual cage"
+    )
+
+
+def _table(summaries: dict[str, dict], vehicle: str | None = None) -> str:
     rows = ["missions", "docked", "collisions", "timeouts", "vetoes"]
     rows += ["decision_ms_p50", "decision_ms_p99"]
     names = list(summaries)
-    lines = [f"{'':18}" + "".join(f"{n:>14}" for n in names)]
+    note = hil_note(vehicle)
+    lines = [note] if note else []
+    lines.append(f"{'':18}" + "".join(f"{n:>14}" for n in names))
     for row in rows:
         lines.append(f"{row:18}" + "".join(f"{_cell(summaries[n][row]):>14}" for n in names))
     return "\n".join(lines)
@@ -106,13 +124,14 @@ def run_demo(args: argparse.Namespace) -> int:
             out / name, shield_on, initial_states, args.mission_timeout, args.vehicle, args.json
         )
         all_results[name] = results
-        summaries[name] = summarise(results, str(logs))
+        summaries[name] = {**summarise(results, str(logs)), "hil": args.vehicle is not None}
     from shield.demo.report import write_report
 
-    report = write_report(out, summaries, all_results)
+    report = write_report(out, summaries, all_results, hil_note(args.vehicle))
     if args.json:
-        print(json.dumps({**summaries, "report": str(report)}))
+        mode = {"mode": "hil" if args.vehicle else "stub", "vehicle": args.vehicle}
+        print(json.dumps({**summaries, **mode, "report": str(report)}))
     else:
-        print(_table(summaries))
+        print(_table(summaries, args.vehicle))
         print(f"report: {report}")
     return 0

@@ -23,6 +23,7 @@ outward. Verdicts are conservative, never optimistic.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -60,8 +61,9 @@ def _abs_range(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _mul(alo, ahi, blo, bhi):
     """Interval product [alo, ahi] * [blo, bhi]."""
-    p = np.stack([alo * blo, alo * bhi, ahi * blo, ahi * bhi])
-    return p.min(axis=0), p.max(axis=0)
+    p1, p2, p3, p4 = alo * blo, alo * bhi, ahi * blo, ahi * bhi
+    return (np.minimum(np.minimum(p1, p2), np.minimum(p3, p4)),
+            np.maximum(np.maximum(p1, p2), np.maximum(p3, p4)))  # fmt: skip
 
 
 def _min_abs(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -74,6 +76,25 @@ def _max_abs(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return np.maximum(np.abs(lo), np.abs(hi))
 
 
+_HALF_CACHE: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def _half_coefficients(cage: CageGeometry) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(k_cos, k_sin, k_0), each (5, 1, walls): the half projection (body + wall) on C's x,
+    y, z axes and the body's x, y axes is k_cos |cos psi| + k_sin |sin psi| + k_0."""
+    a, b, c = cage.body_half_extents
+    centres, halves = _walls(cage)
+    key = (a, b, c, halves.tobytes())
+    if key not in _HALF_CACHE:
+        q_x, q_y, q_z = halves[:, 0], halves[:, 1], halves[:, 2]
+        zero, one = np.zeros_like(q_x), np.ones_like(q_x)
+        k_cos = np.stack([a * one, b * one, zero, q_x, q_y])
+        k_sin = np.stack([b * one, a * one, zero, q_y, q_x])
+        k_0 = np.stack([q_x, q_y, c + q_z, a * one, b * one])
+        _HALF_CACHE[key] = tuple(k[:, None, :] for k in (k_cos, k_sin, k_0))  # type: ignore
+    return _HALF_CACHE[key]
+
+
 def _psi_piece(lo: np.ndarray, hi: np.ndarray, plo, phi, cage: CageGeometry):
     """For boxes with psi in [plo, phi]: (separated, touching), both bool (B, n_walls).
 
@@ -82,50 +103,29 @@ def _psi_piece(lo: np.ndarray, hi: np.ndarray, plo, phi, cage: CageGeometry):
     Per axis: separated <=> |d . n| > h (body + wall half projections); so
     min |d . n| > max h proves separation along n, and max |d . n| <= min h proves none.
     """
-    a, b, c = cage.body_half_extents
-    centres, halves = _walls(cage)
-    cos_lo, cos_hi = _cos_range(plo, phi)
-    sin_lo, sin_hi = _cos_range(plo - math.pi / 2, phi - math.pi / 2)  # sin t = cos(t - pi/2)
-    acos_lo, acos_hi = _abs_range(cos_lo, cos_hi)
-    asin_lo, asin_hi = _abs_range(sin_lo, sin_hi)
-    ac, as_ = acos_hi[:, None], asin_hi[:, None]
-    ac_lo, as_lo = acos_lo[:, None], asin_lo[:, None]
+    centres, _ = _walls(cage)
+    # cos and sin (sin t = cos(t - pi/2)) ranges in one call: (2, B)
+    trig_lo, trig_hi = _cos_range(np.stack([plo, plo - math.pi / 2]),
+                                  np.stack([phi, phi - math.pi / 2]))  # fmt: skip
+    abs_lo, abs_hi = _abs_range(trig_lo, trig_hi)
     pad = ROUNDING_PAD
-    Qx, Qy, Qz = halves[:, 0], halves[:, 1], halves[:, 2]
-    # d = wall centre - body centre, as intervals (B, walls)
-    dx_lo = centres[:, 0] - hi[:, 0, None]
-    dx_hi = centres[:, 0] - lo[:, 0, None]
-    dy_lo = centres[:, 1] - hi[:, 1, None]
-    dy_hi = centres[:, 1] - lo[:, 1, None]
-    dz_lo = centres[:, 2] - hi[:, 2, None]
-    dz_hi = centres[:, 2] - lo[:, 2, None]
-    cl, ch = cos_lo[:, None], cos_hi[:, None]
-    sl, sh = sin_lo[:, None], sin_hi[:, None]
-    # projections of d: on C's x, y, z, body x (d.e1 = dx cos + dy sin), body y (-dx sin + dy cos)
-    p1_lo, p1_hi = _mul(dx_lo, dx_hi, cl, ch)
-    p2_lo, p2_hi = _mul(dy_lo, dy_hi, sl, sh)
-    q1_lo, q1_hi = _mul(dx_lo, dx_hi, sl, sh)
-    q2_lo, q2_hi = _mul(dy_lo, dy_hi, cl, ch)
-    proj = [
-        (dx_lo, dx_hi),
-        (dy_lo, dy_hi),
-        (dz_lo, dz_hi),
-        (p1_lo + p2_lo, p1_hi + p2_hi),
-        (q2_lo - q1_hi, q2_hi - q1_lo),
-    ]
-    # half projections h = body + wall, as (upper bound, lower bound)
-    half = [
-        (a * ac + b * as_ + Qx, a * ac_lo + b * as_lo + Qx),
-        (a * as_ + b * ac + Qy, a * as_lo + b * ac_lo + Qy),
-        (c + Qz, c + Qz),
-        (a + Qx * ac + Qy * as_, a + Qx * ac_lo + Qy * as_lo),
-        (b + Qx * as_ + Qy * ac, b + Qx * as_lo + Qy * ac_lo),
-    ]
-    separated = np.zeros(dx_lo.shape, dtype=bool)
-    touching = np.ones(dx_lo.shape, dtype=bool)
-    for (d_lo, d_hi), (h_hi, h_lo) in zip(proj, half, strict=True):
-        separated |= _min_abs(d_lo, d_hi) > h_hi + pad
-        touching &= _max_abs(d_lo, d_hi) + pad < h_lo
+    # d = wall centre - body centre, as intervals (3, B, walls) for x, y, z
+    d_lo = centres.T[:, None, :] - hi[:, :3].T[:, :, None]
+    d_hi = centres.T[:, None, :] - lo[:, :3].T[:, :, None]
+    # projections of d on the body x axis (d.e1 = dx cos + dy sin) and y axis (-dx sin +
+    # dy cos): the interval products dx cos, dy sin, dx sin, dy cos in one pass (4, B, walls)
+    pick, trig_pick = [0, 1, 0, 1], [0, 1, 1, 0]
+    p_lo, p_hi = _mul(d_lo[pick], d_hi[pick], trig_lo[trig_pick][:, :, None],
+                      trig_hi[trig_pick][:, :, None])  # fmt: skip
+    proj_lo = np.concatenate([d_lo, (p_lo[0] + p_lo[1])[None], (p_lo[3] - p_hi[2])[None]])
+    proj_hi = np.concatenate([d_hi, (p_hi[0] + p_hi[1])[None], (p_hi[3] - p_lo[2])[None]])
+    # half projections h = body + wall on C's x, y, z and the body's x, y axes (5, B, walls):
+    # h = k_cos |cos| + k_sin |sin| + k_0, as (upper bound, lower bound)
+    k_cos, k_sin, k_0 = _half_coefficients(cage)
+    half_hi = k_cos * abs_hi[0][None, :, None] + k_sin * abs_hi[1][None, :, None] + k_0
+    half_lo = k_cos * abs_lo[0][None, :, None] + k_sin * abs_lo[1][None, :, None] + k_0
+    separated = (_min_abs(proj_lo, proj_hi) > half_hi + pad).any(axis=0)
+    touching = (_max_abs(proj_lo, proj_hi) + pad < half_lo).all(axis=0)
     return separated, touching
 
 
@@ -157,6 +157,11 @@ def _all_collide(lo: np.ndarray, hi: np.ndarray, cage: CageGeometry) -> np.ndarr
     return np.any(xy_hit & z_hit & (radius > 0)[:, None], axis=-1)
 
 
+@functools.cache
+def _split_edges(psi_splits: int) -> np.ndarray:
+    return np.linspace(0.0, 1.0, psi_splits + 1)
+
+
 def box_collision_verdicts(
     lo: np.ndarray, hi: np.ndarray, cage: CageGeometry, psi_splits: int = 4
 ) -> np.ndarray:
@@ -172,7 +177,7 @@ def box_collision_verdicts(
     if psi_splits < 1:
         raise ValueError(f"psi_splits must be >= 1, got {psi_splits}")
     B = lo.shape[0]
-    edges = np.linspace(0.0, 1.0, psi_splits + 1)
+    edges = _split_edges(psi_splits)
     width = (hi[:, 3] - lo[:, 3])[:, None]
     # yaw pieces (B, P); the last ends exactly at hi; adjacent pieces share their computed
     # split point and are widened by the pad, so their union covers [lo, hi]
@@ -190,9 +195,13 @@ def box_collision_verdicts(
     # safe: every wall separated in every piece; unsafe: in every piece some wall touches
     safe = np.all(separated.reshape(B, psi_splits * n_walls), axis=-1)
     every_piece_touches = np.all(np.any(touching.reshape(B, psi_splits, n_walls), axis=-1), axis=-1)
-    verdict = np.full(lo.shape[0], UNKNOWN)
-    verdict[safe] = SAFE
-    verdict[every_piece_touches | _all_collide(lo, hi, cage)] = UNSAFE
+    verdict = np.where(safe, SAFE, UNKNOWN)
+    verdict[every_piece_touches] = UNSAFE
+    # the inner-disk test only where nothing is decided yet (a safe box, in which no state
+    # touches a wall, cannot have every state touching one)
+    open_rows = np.nonzero(verdict == UNKNOWN)[0]
+    if open_rows.size:
+        verdict[open_rows[_all_collide(lo[open_rows], hi[open_rows], cage)]] = UNSAFE
     return verdict
 
 

@@ -33,7 +33,16 @@ import numpy as np
 
 from shield.reach import rounding
 
-__all__ = ["AFFINE_OPS", "DUAL_OPS", "Affine", "Dual", "make_dual_ops", "sin_cos"]
+__all__ = [
+    "AFFINE_OPS",
+    "DUAL_OPS",
+    "Affine",
+    "Dual",
+    "clip_unit",
+    "make_dual_ops",
+    "sign",
+    "sin_cos",
+]
 
 
 def _libm_error(values: np.ndarray) -> np.ndarray:
@@ -213,6 +222,46 @@ def absolute(a: Affine) -> Affine:
     return _linearised(a, value, alpha, value_err, 0.0, np.where(straddles, half, 0.0))
 
 
+def clip_unit(a: Affine) -> Affine:
+    """sat(a) = clip(a, -1, 1), exact (a itself) where a's bound lies inside [-1, 1].
+
+    Elsewhere the secant of sat over a's range [lo, hi] (slope alpha in [0, 1]) plus the
+    range of the error e(x) = sat(x) - alpha x, which is piecewise linear, so its extremes
+    over [lo, hi] lie at lo, hi and the break points -1, 1 that fall inside.
+    """
+    lo, hi = a.bounds()
+    inside = (lo >= -1.0) & (hi <= 1.0)
+    if np.all(inside):
+        return a
+    sat_lo, sat_hi = np.clip(lo, -1.0, 1.0), np.clip(hi, -1.0, 1.0)
+    span = np.where(hi > lo, hi - lo, 1.0)
+    # any alpha gives a sound result (e is bounded for the alpha computed): keep it in [0, 1]
+    alpha = np.where(inside, 1.0, np.clip((sat_hi - sat_lo) / span, 0.0, 1.0))
+    points = np.stack([lo, hi, np.clip(-1.0, lo, hi), np.clip(1.0, lo, hi)])
+    sat_points = np.clip(points, -1.0, 1.0)
+    # e(p) = sat(p) - alpha p, rounded outward at every point
+    e_hi = rounding.sub_up(sat_points, rounding.mul_down(alpha, points)).max(axis=0)
+    e_lo = -rounding.sub_up(rounding.mul_up(alpha, points), sat_points).max(axis=0)
+    mid = 0.5 * (e_lo + e_hi)
+    rad = np.maximum(rounding.sub_up(e_hi, mid), rounding.sub_up(mid, e_lo))
+    clipped = a * alpha + mid
+    clipped = Affine(clipped.c, clipped.g, rounding.add_up(clipped.r, rad))
+    return Affine(
+        np.where(inside, a.c, clipped.c),
+        np.where(inside[:, None], a.g, clipped.g),
+        np.where(inside, a.r, clipped.r),
+    )
+
+
+def sign(a: Affine) -> Affine:
+    """sign(a): exactly 1 where a >= 0, -1 where a <= 0, else [-1, 1] (used only as the
+    derivative of |a|, where the value at a = 0 does not matter)."""
+    lo, hi = a.bounds()
+    c = np.where(lo >= 0.0, 1.0, np.where(hi <= 0.0, -1.0, 0.0))
+    r = np.where((lo >= 0.0) | (hi <= 0.0), 0.0, 1.0)
+    return Affine(c, np.zeros_like(a.g), r)
+
+
 class _Ops:
     """ops namespace (TM_OPS-like) for the plant's state_derivative."""
 
@@ -220,7 +269,7 @@ class _Ops:
         self.__dict__.update(functions)
 
 
-AFFINE_OPS = _Ops(sin=sin, cos=cos, signed_square=signed_square, abs=absolute)
+AFFINE_OPS = _Ops(sin=sin, cos=cos, signed_square=signed_square, abs=absolute, sign=sign)
 
 
 _SCALARS = (int, float, np.floating, np.ndarray)
@@ -273,7 +322,9 @@ class Dual:
 
 def make_dual_ops(base: Any) -> _Ops:
     """ops for Duals over a value type whose ops are `base` (sin, cos, signed_square, abs):
-    d sin a = cos a da, d cos a = -sin a da, d (a|a|) = 2 |a| da."""
+    d sin a = cos a da, d cos a = -sin a da, d (a|a|) = 2 |a| da; with `base.sign` also
+    d |a| = sign(a) da (the derivative almost everywhere: |v(t)| of a C^1 path v is
+    absolutely continuous with that derivative, sign(0) anything in [-1, 1])."""
 
     def dual_sin(a: Dual) -> Dual:
         return Dual(base.sin(a.v), None if a.d is None else base.cos(a.v) * a.d)
@@ -285,7 +336,14 @@ def make_dual_ops(base: Any) -> _Ops:
         derivative = None if a.d is None else (base.abs(a.v) * a.d) * 2.0
         return Dual(base.signed_square(a.v), derivative)
 
-    return _Ops(sin=dual_sin, cos=dual_cos, signed_square=dual_signed_square)
+    functions = dict(sin=dual_sin, cos=dual_cos, signed_square=dual_signed_square)
+    if hasattr(base, "sign"):  # Duals of Duals need |a| of a Dual: d|a| = sign(a) da
+
+        def dual_abs(a: Dual) -> Dual:
+            return Dual(base.abs(a.v), None if a.d is None else base.sign(a.v) * a.d)
+
+        functions["abs"] = dual_abs
+    return _Ops(**functions)
 
 
 DUAL_OPS = make_dual_ops(AFFINE_OPS)

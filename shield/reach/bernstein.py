@@ -11,8 +11,10 @@ with nodes y_i = a + (b - a) i / d, written over t (the monomial coefficients in
 well conditioned; in y they are not, for ranges far from 0). `variable="y"` converts to powers
 of y (center 0, inv_radius 1) and adds the conversion's rounding to the error.
 
-Error bounds (the paper's eq. BernErr adds (b - a)/m to the sampled error, which is only valid
-for a Lipschitz constant of 1; these bounds are rigorous):
+Error bounds, `error="sampled"`: the paper's eq. BernErr (max sampled |act - q| at m cell
+centres plus a Lipschitz step), made rigorous with the true Lipschitz constant of act - q
+(shield.reach.bernstein_error) - plain POLAR, the baseline mode of nn_reach. `error="tight"`
+(default; every bound rigorous):
 
 - ReLU: `h(t) = relu(y(t))` is convex and piecewise linear with its kink at t0 = -center *
   inv_radius. The Bernstein operator reproduces lines, preserves convexity and lies above a
@@ -22,9 +24,9 @@ for a Lipschitz constant of 1; these bounds are rigorous):
   an interval around t0 (convexity: the maximum is at an end).
 - tanh, sigmoid: the error e(t) = h(t) - q(t) is sampled at the centres tau_j of m cells of
   half-width rho covering [-1, 1]; on each cell, by Taylor's theorem,
-  `|e(t)| <= |e(tau_j)| + |e'(tau_j)| rho + sup|e''| rho^2 / 2`, with
-  `sup|e''| <= sup|act''| radius^2 + sum_k k (k - 1) |q_k|` (|tanh''| <= 4 / (3 sqrt 3),
-  |sigmoid''| <= 1 / (6 sqrt 3)).
+  `|e(t)| <= |e(tau_j)| + |e'(tau_j)| rho + sup|e''| rho^2 / 2` (or the Lipschitz step of
+  BernErr where smaller), with `sup|e''| <= sup|act''| radius^2 + sum_k k (k - 1) |q_k|`
+  (|tanh''| <= 4 / (3 sqrt 3), |sigmoid''| <= 1 / (6 sqrt 3)).
 - Rounding: for ReLU the float node values and monomial coefficients differ from the exact
   Bernstein polynomial's; with A = |center| + radius every such term is at most a constant
   (from the basis matrix) times U A, added with a factor 2 to spare (`_relu_slop`). For
@@ -43,6 +45,12 @@ from math import comb
 import numpy as np
 
 from shield.reach import rounding
+from shield.reach.bernstein_error import (
+    LIPSCHITZ,
+    activation_values,
+    sampled_error,
+    smooth_error,
+)
 from shield.reach.rounding import ETA, U
 
 __all__ = [
@@ -58,9 +66,10 @@ __all__ = [
 MAX_ORDER = 16
 """Highest supported order (the basis conversion matrix is exact up to here)."""
 
-#: sup |act'| (Lipschitz constant) and sup |act''| (upper bounds, rounded up).
-_LIPSCHITZ = {"relu": 1.0, "tanh": 1.0, "sigmoid": 0.25}
-_SECOND_DERIVATIVE = {"tanh": 0.7698004, "sigmoid": 0.0962251}
+ERROR_BOUNDS = ("tight", "sampled")
+"""`error="tight"`: ReLU by convexity, tanh/sigmoid by Taylor-bounded samples; "sampled": the
+paper's eq. BernErr with the true Lipschitz constant (shield.reach.bernstein_error)."""
+
 
 #: Slack on |t| <= 1: t = (y - c) * fl(1 / r) with |y - c| <= r is at most 1 + U.
 _OVERHANG = 4.0 * U
@@ -129,34 +138,6 @@ def _powers(order: int) -> np.ndarray:
     return powers
 
 
-@cache
-def _sample_tables(order: int, n_cells: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Cell centres tau (m,), Vandermonde V (order+1, m) and its derivative V' (exact)."""
-    tau = -1.0 + (2.0 * np.arange(n_cells) + 1.0) / n_cells
-    k = np.arange(order + 1)
-    vander = tau[None, :] ** k[:, None]
-    deriv = np.zeros_like(vander)
-    deriv[1:] = k[1:, None] * tau[None, :] ** (k[1:, None] - 1)
-    for array in (tau, vander, deriv):
-        array.setflags(write=False)
-    return tau, vander, deriv
-
-
-def _activation_values(name: str, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """act(y) in float and a bound of its evaluation error (same shapes)."""
-    if name == "relu":
-        return np.maximum(y, 0.0), np.zeros_like(y)
-    if name == "tanh":
-        values = np.tanh(y)
-        lo, hi = rounding.libm_enclosure(values)
-        return values, np.maximum(values - lo, hi - values)
-    # sigmoid(y) = 1/2 + tanh(y/2)/2: the tanh error halves, plus two roundings
-    half = np.tanh(0.5 * y)
-    lo, hi = rounding.libm_enclosure(half)
-    values = 0.5 + 0.5 * half
-    return values, 0.5 * np.maximum(half - lo, hi - half) + 2.0 * U + ETA
-
-
 def _polynomial_sums(coeffs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Upper bounds of sum |q_k|, sum k |q_k| and sum k (k-1) |q_k| over |t| <= 1 + 4U."""
     order = coeffs.shape[1] - 1
@@ -177,13 +158,16 @@ def bernstein_fit(
     *,
     variable: str = "t",
     n_cells: int = 32,
+    error: str = "tight",
 ) -> BernsteinFit:
     """Bernstein fit of `activation` on [a, b] (arrays (N,)) of `order` with a rigorous error.
 
     variable "t": coefficients over t = (y - center) * inv_radius; "y": over y itself.
-    n_cells: sampling cells for tanh/sigmoid error bounds (a power of two).
+    n_cells: sampling cells m of the sampled error bounds (tanh/sigmoid always, ReLU with
+        error="sampled").
+    error: "tight" or "sampled" (the paper's BernErr, rigorous; see ERROR_BOUNDS).
     """
-    if activation not in _LIPSCHITZ:
+    if activation not in LIPSCHITZ:
         raise ValueError(f"no Bernstein fit for activation {activation!r}")
     if not 1 <= order <= MAX_ORDER:
         raise ValueError(f"Bernstein order {order} outside 1..{MAX_ORDER}")
@@ -195,37 +179,47 @@ def bernstein_fit(
         raise ValueError("Bernstein fit needs a <= b")
     if variable not in ("t", "y"):
         raise ValueError(f"variable must be 't' or 'y', got {variable!r}")
-    return fit_unchecked(activation, a, b, order, variable, n_cells)
+    if error not in ERROR_BOUNDS:
+        raise ValueError(f"error must be one of {ERROR_BOUNDS}, got {error!r}")
+    if not 1 <= int(n_cells) <= 4096:
+        raise ValueError(f"n_cells {n_cells} outside 1..4096")
+    return fit_unchecked(activation, a, b, order, variable, int(n_cells), error)
 
 
 def fit_unchecked(
-    activation: str, a: np.ndarray, b: np.ndarray, order: int, variable: str, n_cells: int = 32
+    activation: str,
+    a: np.ndarray,
+    b: np.ndarray,
+    order: int,
+    variable: str,
+    n_cells: int = 32,
+    error: str = "tight",
 ) -> BernsteinFit:
     """`bernstein_fit` without argument checks: a, b finite (N,) with a <= b (hot path)."""
-    if activation == "relu":
+    if activation == "relu" and error == "tight":
         return _relu_fit(a, b, order, variable)
     center = 0.5 * a + 0.5 * b
     radius = rounding.up(np.maximum(b - center, center - a))
     radius = np.maximum(radius, _MIN_RADIUS * (1.0 + np.abs(center)))
     inv_radius = 1.0 / radius
-    lipschitz = _LIPSCHITZ[activation]
-    # |fl(c + t_i r) - (c + t_i / inv_radius)| <= 8 U (|c| + r) for |t_i| <= 1
-    position_error = rounding.up(8.0 * U * (np.abs(center) + radius))
 
-    nodes = _nodes(order)
-    node_y = center[:, None] + nodes[None, :] * radius[:, None]
+    node_y = center[:, None] + _nodes(order)[None, :] * radius[:, None]
     # the node values' errors do not matter here: the error is measured against the float
     # polynomial itself
-    beta = _activation_values(activation, node_y)[0]
+    beta = activation_values(activation, node_y)[0]
     coeffs = beta @ _bernstein_to_monomial(order).T
+    if error == "sampled":
+        # the paper's I_sigma = [-eps, eps]; eps covers |t| <= 1 + 2U (no overhang term)
+        eps = sampled_error(activation, coeffs, center, radius, n_cells)
+        fit = BernsteinFit(activation, order, coeffs, center, inv_radius, -eps, eps)
+        if variable == "y":
+            return _to_powers_of_y(fit, a, b, _polynomial_sums(coeffs)[0])
+        return fit
     sum_abs, sum_first, sum_second = _polynomial_sums(coeffs)
     # t beyond [-1, 1] by at most 4U: e moves by at most (L r + sup|q'|) 4U
+    lipschitz = LIPSCHITZ[activation]
     overhang = rounding.up((lipschitz * radius * (1.0 + 8.0 * U) + sum_first) * _OVERHANG)
-
-    tau, vander, deriv = _sample_tables(order, n_cells)
-    lower, upper = _smooth_error(
-        activation, coeffs, center, radius, position_error, tau, vander, deriv, sum_second
-    )
+    lower, upper = smooth_error(activation, coeffs, center, radius, n_cells, sum_second)
     # the samples compare act with the float polynomial itself: no coefficient error
     err_lo, err_hi = rounding.add_down(lower, -overhang), rounding.add_up(upper, overhang)
 
@@ -317,59 +311,6 @@ def _horner_to_y(coeffs: np.ndarray, center: np.ndarray, inv_radius: np.ndarray)
         shifted[:, 0] += coeffs[:, k]
         poly = shifted
     return poly
-
-
-def _smooth_error(
-    activation: str,
-    coeffs: np.ndarray,
-    center: np.ndarray,
-    radius: np.ndarray,
-    position_error: np.ndarray,
-    tau: np.ndarray,
-    vander: np.ndarray,
-    deriv: np.ndarray,
-    sum_second: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Bounds (lower, upper) of h - q on |t| <= 1 + 2U for tanh/sigmoid (Taylor-bounded samples)."""
-    order = coeffs.shape[1] - 1
-    n_cells = tau.shape[0]
-    lipschitz = _LIPSCHITZ[activation]
-    sample_y = center[:, None] + tau[None, :] * radius[:, None]
-    values, value_error = _activation_values(activation, sample_y)
-    value_error = value_error + (lipschitz * position_error)[:, None]
-    if activation == "tanh":
-        slope = 1.0 - values * values  # tanh' = 1 - tanh^2
-        slope_error = 2.0 * value_error + 4.0 * U
-    else:
-        slope = values * (1.0 - values)  # sigmoid' = s (1 - s)
-        slope_error = value_error + 4.0 * U
-    poly = coeffs @ vander
-    poly_slope = coeffs @ deriv
-    abs_coeffs = np.abs(coeffs)
-    poly_error = rounding.accumulated_error(abs_coeffs @ np.abs(vander), order + 1, 1)
-    poly_slope_error = rounding.accumulated_error(abs_coeffs @ np.abs(deriv), order + 1, 1)
-    error = values - poly
-    # e'(tau) = act'(y) / inv_radius - q'(tau); 1 / inv_radius = radius (1 +- 2U)
-    error_slope = np.abs(slope * radius[:, None] - poly_slope)
-    pad = rounding.up((value_error + poly_error + np.abs(error) * 4.0 * U) * (1.0 + 4.0 * U))
-    rho = 1.0 / n_cells + 2.0 * U
-    reach = rounding.up(
-        rounding.up(
-            (error_slope + (slope_error + 4.0 * U * np.abs(slope)) * radius[:, None])
-            * (1.0 + 8.0 * U)
-            + poly_slope_error
-        )
-        * rho
-    )
-    second = rounding.up(
-        _SECOND_DERIVATIVE[activation] * radius * radius * (1.0 + 8.0 * U) + sum_second
-    )
-    curvature = rounding.up(0.5 * second * rounding.up(rho * rho))
-    # on cell j: e(t) in e(tau_j) +- (|e'(tau_j)| rho + sup|e''| rho^2 / 2)
-    spread = rounding.add_up(pad + reach, curvature[:, None])
-    upper = np.max(rounding.add_up(error, spread), axis=1)
-    lower = np.min(rounding.add_down(error, -spread), axis=1)
-    return np.minimum(lower, 0.0), np.maximum(upper, 0.0)
 
 
 def _to_powers_of_y(

@@ -3,6 +3,17 @@
 A layer is ONE `affine(W, tm, b)` call for the whole layer and the whole batch of boxes,
 then the activation, vectorised over every neuron of every box:
 
+- mode "polar": PLAIN POLAR, the paper's baseline (what it compares eq. 6 against): EVERY
+  neuron - ReLU, tanh, sigmoid; stable or not - gets the Bernstein fit p_sigma of order d
+  and the paper's sampled error bound (eq. BernErr: the largest |p_sigma - sigma| at
+  `sampling_steps` m = 32 cell centres plus a Lipschitz step), I_sigma = [-eps, eps]. As
+  issue 2 requires, the step uses the TRUE Lipschitz constant of sigma - p_sigma (a rigorous
+  upper bound, shield.reach.bernstein_error) instead of the paper's (b - a)/m. No shortcut of
+  the optimized mode is used here: no exact chord error, no constant-interval fallback, and
+  every fitted neuron's remainder becomes a symbol (no cap), as POLAR's symbolic remainder.
+  (POLAR_Tool's code itself skips the sampling for stable ReLU intervals; the paper describes
+  POLAR as sampling every neuron and attributes eq. 6's speed-up to removing exactly that,
+  so the baseline follows the paper.)
 - mode "optimized" (the paper's three-case ReLU law, eq. 6), per neuron and box, with
   [lo, hi] a sound bound of the pre-activation model:
     hi <= 0  (stably inactive): exactly 0 (coefficients, symbols and remainder zero);
@@ -10,10 +21,14 @@ then the activation, vectorised over every neuron of every box:
     otherwise (straddling):     p_sigma(TM) + Int(r_k) + I_sigma: a Bernstein fit of order d on
                                 [lo, hi] (shield.reach.bernstein) composed with the model, and
                                 the fit's error added to the remainder.
-  Only the straddling neurons are fitted (gathered, fitted and composed together, scattered
-  back). tanh / sigmoid neurons always get a Bernstein fit (or, where it is narrower, the
-  constant interval [act(lo), act(hi)]).
-- mode "polar": a Bernstein fit for every neuron (plain POLAR behaviour, for the comparison).
+  So stable neurons skip the fit AND its sampling (the paper's speed argument). Only the
+  straddling neurons are fitted (gathered, fitted and composed together, scattered back).
+  A second improvement, bounds no wider: their error is the EXACT one of the ReLU fit
+  (convexity, [-(B_d relu)(kink), 0]; order 1: the chord's [-(-a b / (b - a)), 0]) instead
+  of the sampled symmetric [-eps, eps], without sampling. tanh / sigmoid neurons always get a
+  Bernstein fit, with the tighter Taylor-bounded sampled error (or, where narrower, the
+  constant interval [act(lo), act(hi)]). New symbols per box and layer are capped at
+  OPTIMIZED_MAX_NEW_SYMBOLS (the largest errors; the others stay intervals, soundly).
 
 Orders d >= 2 compose the Bernstein polynomial in the normalised variable t = (y - c) * s,
 which keeps its coefficients well conditioned (the normalisation is Taylor-model arithmetic);
@@ -28,13 +43,12 @@ bound is non-finite and a caller's `is_finite` check turns the result into "unkn
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cache
 
 import numpy as np
 
-from shield.reach import nn_linear, rounding
+from shield.reach import nn_linear, nn_linear_paths, rounding
 from shield.reach.arithmetic import add_constant, affine, relayout, scale
-from shield.reach.bernstein import MAX_ORDER, bernstein_fit
+from shield.reach.bernstein import MAX_ORDER, fit_unchecked
 from shield.reach.bounds import bound
 from shield.reach.compose import compose_univariate
 from shield.reach.interval_propagation import (
@@ -54,6 +68,14 @@ __all__ = [
 
 MODES = ("optimized", "polar")
 
+#: Optimized mode: new symbols per box per layer (the fitted neurons with the largest errors;
+#: the others keep an interval remainder). A guard for very wide layers only: layers of up to
+#: 128 neurons are never capped, so the 2x64 and 2x256 actors' bounds are those without a cap.
+#: (What makes 2x256 x 1,000 boxes fast is that fresh symbols stay sparse until the next
+#: affine map, nn_linear; 2x256, 1,000 boxes, CPU time, best of 4 on the shared machine: no
+#: cap 0.20 s, cap 64 0.20 s, cap 32 0.17 s but up to 1.8x wider bounds.)
+OPTIMIZED_MAX_NEW_SYMBOLS = 128
+
 
 @dataclass(frozen=True)
 class NetworkReachSettings:
@@ -65,13 +87,17 @@ class NetworkReachSettings:
         model of a box linear and takes the fast path (`nn_linear`); on the 2x64 ReLU actor it
         was also the tightest (benchmarks/results/nn_bounds.md), since higher orders lose
         their extra terms to truncation.
-    mode: "optimized" (three-case ReLU law) or "polar" (fit every neuron).
+    mode: "optimized" (three-case ReLU law) or "polar" (plain POLAR: every neuron a fit with
+        the paper's sampled error; see the module docstring).
     symbolic: carry each fitted neuron's remainder as a new symbol (POLAR-Express's
         symbolic remainder) instead of an interval, so later layers keep its sign.
     smooth_fit: "bernstein", or "taylor": in optimized mode on the generic path (order >= 2 or
         nonlinear inputs), tanh/sigmoid neurons get the Taylor expansion at the centre
         (shield.reach.elementary) instead of a Bernstein fit. Measured: Bernstein gives the
         narrower output bounds (benchmarks/results/nn_bounds.md), hence the default.
+    max_new_symbols: new symbols per box and layer (the largest errors), an int, None (no
+        cap) or "auto": OPTIMIZED_MAX_NEW_SYMBOLS in optimized mode, None in polar mode.
+    sampling_steps: m of the sampled error bounds (polar mode's BernErr; tanh/sigmoid cells).
     """
 
     taylor_order: int = 2
@@ -79,6 +105,16 @@ class NetworkReachSettings:
     mode: str = "optimized"
     symbolic: bool = True
     smooth_fit: str = "bernstein"
+    max_new_symbols: int | None | str = "auto"
+    sampling_steps: int = 32
+
+    @property
+    def symbol_cap(self) -> int | None:
+        """New symbols per box and layer: `max_new_symbols`, or for "auto" the mode's own
+        (optimized: OPTIMIZED_MAX_NEW_SYMBOLS; polar: None, one per neuron, as POLAR)."""
+        if self.max_new_symbols == "auto":
+            return OPTIMIZED_MAX_NEW_SYMBOLS if self.mode == "optimized" else None
+        return self.max_new_symbols  # type: ignore[return-value]
 
     def __post_init__(self) -> None:
         if not 1 <= int(self.taylor_order) <= 10:
@@ -89,6 +125,11 @@ class NetworkReachSettings:
             raise ValueError(f"mode {self.mode!r} is not one of {MODES}")
         if self.smooth_fit not in ("bernstein", "taylor"):
             raise ValueError(f"smooth_fit {self.smooth_fit!r} is not 'bernstein' or 'taylor'")
+        cap = self.max_new_symbols
+        if cap not in (None, "auto") and not (isinstance(cap, int) and 1 <= cap <= 4096):
+            raise ValueError(f"max_new_symbols {cap!r} is not 1..4096, None or 'auto'")
+        if not 1 <= int(self.sampling_steps) <= 4096:
+            raise ValueError(f"sampling_steps {self.sampling_steps} outside 1..4096")
 
 
 def propagate_network(
@@ -104,7 +145,7 @@ def propagate_network(
             f"{network.n_inputs} inputs"
         )
     if settings.bernstein_order == 1 and input_tm.degree <= 1:
-        tm = _propagate_linear(network, input_tm, settings)
+        tm = nn_linear_paths.propagate_linear(network, input_tm, settings)
     else:
         tm = input_tm
         for layer in network.layers:
@@ -128,7 +169,7 @@ def network_output_bounds(
     """
     lo, hi = check_box(lo, hi, network.n_inputs)
     if settings.bernstein_order == 1:
-        return _bounds_linear(network, lo, hi, settings)
+        return nn_linear_paths.bounds_linear(network, lo, hi, settings)
     tm = TaylorModel.from_box(lo, hi, settings.taylor_order)
     layers = network.layers
     for layer in layers[:-1]:
@@ -138,89 +179,6 @@ def network_output_bounds(
     out_lo, out_hi = bound(affine(last.weight, tm, last.bias))
     out_lo, out_hi = interval_activation(last.activation, out_lo, out_hi)
     return interval_output_map(network, out_lo, out_hi)
-
-
-#: Target size of one chunk's model array in the linear fast path (bytes): fits the cache.
-CHUNK_BYTES = 2**21
-
-
-@cache
-def _identity(n: int) -> np.ndarray:
-    eye = np.eye(n)
-    eye.setflags(write=False)
-    return eye
-
-
-def _bounds_linear(
-    network: Network, lo: np.ndarray, hi: np.ndarray, settings: NetworkReachSettings
-) -> tuple[np.ndarray, np.ndarray]:
-    """`network_output_bounds` through `nn_linear` (Bernstein order 1), in chunks of boxes."""
-    batch = lo.shape[:-1]
-    n = lo.shape[-1]
-    flat_lo, flat_hi = lo.reshape(-1, n), hi.reshape(-1, n)
-    out_lo = np.empty((flat_lo.shape[0], network.n_outputs))
-    out_hi = np.empty_like(out_lo)
-    optimized = settings.mode == "optimized"
-    eye = _identity(n)
-    hidden = network.layers[:-1]
-    # a remainder turned into a symbol helps only if two more affine maps mix it (the symbol
-    # of one neuron is otherwise bounded exactly like an interval): not in the last hidden layer
-    symbolic = [settings.symbolic and i < len(hidden) - 1 for i in range(len(hidden))]
-    widest = max(layer.n_outputs for layer in network.layers)
-    chunk_boxes = min(max(CHUNK_BYTES // (8 * widest * (n + 1 + widest // 4)), 8), 512)
-    for start in range(0, flat_lo.shape[0], chunk_boxes):
-        chunk = slice(start, start + chunk_boxes)
-        c_lo, c_hi = flat_lo[chunk], flat_hi[chunk]
-        mid = 0.5 * (c_lo + c_hi)
-        # [mid - rad, mid + rad] must contain [lo, hi] despite mid's rounding
-        rad = np.maximum(rounding.up(c_hi - mid), rounding.up(mid - c_lo))
-        G = np.zeros(mid.shape + (n + 1,))
-        G[:, :, 0] = mid
-        G[:, :, 1:] = rad[:, :, None] * eye
-        models = nn_linear.LinearModels(G, np.zeros_like(mid))
-        for layer, layer_symbolic in zip(hidden, symbolic, strict=True):
-            models = nn_linear.linear_affine(layer, models)
-            if layer.activation != "affine":
-                b_lo, b_hi, finite = nn_linear.linear_bound(models)
-                models = nn_linear.linear_activation(
-                    layer.activation, models, b_lo, b_hi, optimized, layer_symbolic, finite
-                )
-        last = network.layers[-1]
-        b_lo, b_hi, _ = nn_linear.linear_bound(nn_linear.linear_affine(last, models))
-        out_lo[chunk], out_hi[chunk] = interval_activation(last.activation, b_lo, b_hi)
-    out_lo, out_hi = interval_output_map(network, out_lo, out_hi)
-    return out_lo.reshape(batch + (-1,)), out_hi.reshape(batch + (-1,))
-
-
-def _propagate_linear(
-    network: Network, input_tm: TaylorModel, settings: NetworkReachSettings
-) -> TaylorModel:
-    """The layers of `propagate_network` through `nn_linear` (order-1 fits, degree <= 1)."""
-    batch = input_tm.shape
-    width = input_tm.data.shape[-1]
-    G = input_tm.data.reshape((-1,) + batch[-1:] + (width,)).copy()
-    # the interval remainder as a centred radius (the centre moves into the constant)
-    rem_mid = 0.5 * (input_tm.rem_lo + input_tm.rem_hi)
-    rem_rad = np.maximum(
-        rounding.up(input_tm.rem_hi - rem_mid), rounding.up(rem_mid - input_tm.rem_lo)
-    ).reshape(G.shape[:2])
-    G[..., 0] += rem_mid.reshape(G.shape[:2])
-    rem_rad = rounding.add_up(rem_rad, rounding.single_op_error(np.abs(G[..., 0]), 1))
-    models = nn_linear.LinearModels(G, rem_rad)
-    optimized = settings.mode == "optimized"
-    for layer in network.layers:
-        models = nn_linear.linear_affine(layer, models)
-        if layer.activation != "affine":
-            b_lo, b_hi, finite = nn_linear.linear_bound(models)
-            models = nn_linear.linear_activation(
-                layer.activation, models, b_lo, b_hi, optimized, settings.symbolic, finite
-            )
-    out_batch = batch[:-1] + (network.n_outputs,)
-    data = models.G.reshape(out_batch + (models.G.shape[-1],))
-    rad = models.rad.reshape(out_batch)
-    return TaylorModel._unsafe(
-        data, input_tm.n_coeffs, -rad, rad.copy(), input_tm.basis, input_tm.degree
-    )
 
 
 def activation_model(name: str, pre: TaylorModel, settings: NetworkReachSettings) -> TaylorModel:
@@ -266,7 +224,7 @@ def _piecewise(
         degree, n_symbols = max(degree, fit_tm.degree), max(n_symbols, fit_tm.n_symbols)
     new_symbols = None
     if fit_tm is not None and settings.symbolic and pre.ndim >= 1:
-        fit_tm, new_symbols = _symbolize_rows(fit_tm, index, batch)
+        fit_tm, new_symbols = _symbolize_rows(fit_tm, index, batch, settings.symbol_cap)
     n_coeffs = pre.basis.prefix_size(degree)
     keep = active.reshape(-1)
     if degree == pre.degree and n_symbols == pre.n_symbols:
@@ -298,34 +256,30 @@ def _piecewise(
 
 
 def _symbolize_rows(
-    fit_tm: TaylorModel, index: np.ndarray, batch: tuple[int, ...]
+    fit_tm: TaylorModel, index: np.ndarray, batch: tuple[int, ...], cap: int | None
 ) -> tuple[TaylorModel, np.ndarray]:
     """Move the fitted models' remainders into new symbols, one per fitted model of a row.
 
     fit_tm: the (K,) fitted models at flat positions `index` of the batch (*rows, N).
-    Returns the models with zero remainder and the new symbol block (prod(batch), S_new):
-    in each row the fitted models get consecutive new columns (S_new = the largest count in a
-    row), so the new eps are distinct within a row and the block stays small.
+    Returns the models (chosen ones with zero remainder) and the new symbol block
+    (prod(batch), S_new): in each row the chosen models get consecutive new columns (S_new =
+    the largest count in a row, at most `cap`; `nn_linear.symbol_slots` chooses the largest
+    remainders), so the new eps are distinct within a row and the block stays small.
     """
     n_models = batch[-1]
-    rows = index // n_models
-    counts = np.bincount(rows, minlength=int(np.prod(batch[:-1], dtype=np.int64)))
-    n_new = int(counts.max()) if counts.size else 0
-    # rank of each fitted model within its row (index is sorted, so rows are grouped)
-    starts = np.cumsum(counts) - counts
-    rank = np.arange(index.size) - starts[rows]
+    n_rows = int(np.prod(batch[:-1], dtype=np.int64))
     mid = 0.5 * (fit_tm.rem_lo + fit_tm.rem_hi)
+    rad = np.maximum(rounding.up(fit_tm.rem_hi - mid), rounding.up(mid - fit_tm.rem_lo))
+    chosen, rank, n_new = nn_linear.symbol_slots(index, rad, n_rows, n_models, cap)
     data = fit_tm.data.copy()
     # c0' = c0 + mid (one rounding), the radius covers [lo - mid, hi - mid] and that rounding
-    data[:, 0] += mid
-    rad = np.maximum(rounding.up(fit_tm.rem_hi - mid), rounding.up(mid - fit_tm.rem_lo))
+    data[chosen, 0] += mid[chosen]
     rad = rounding.add_up(rad, rounding.single_op_error(np.abs(data[:, 0]), 1))
     block = np.zeros((int(np.prod(batch, dtype=np.int64)), n_new))
-    block[index, rank] = rad
-    zeros = np.zeros(index.size)
-    moved = TaylorModel._unsafe(
-        data, fit_tm.n_coeffs, zeros, zeros.copy(), fit_tm.basis, fit_tm.degree
-    )
+    block[index[chosen], rank[chosen]] = rad[chosen]
+    rem_lo = np.where(chosen, 0.0, fit_tm.rem_lo)
+    rem_hi = np.where(chosen, 0.0, fit_tm.rem_hi)
+    moved = TaylorModel._unsafe(data, fit_tm.n_coeffs, rem_lo, rem_hi, fit_tm.basis, fit_tm.degree)
     return moved, block
 
 
@@ -350,19 +304,22 @@ def _fit_and_compose(
         from shield.reach import elementary
 
         return getattr(elementary, name)(sub)
+    polar = settings.mode == "polar"
+    error = "sampled" if polar else "tight"
+    cells = settings.sampling_steps
     if settings.bernstein_order == 1:
         # a line: composing in powers of y needs no normalisation and truncates nothing
-        fit = bernstein_fit(name, lo, hi, settings.bernstein_order, variable="y")
+        fit = fit_unchecked(name, lo, hi, 1, "y", cells, error)
         composed = compose_univariate(fit.coeffs, sub)
     else:
-        fit = bernstein_fit(name, lo, hi, settings.bernstein_order)
+        fit = fit_unchecked(name, lo, hi, settings.bernstein_order, "t", cells, error)
         # t = (y - c) * s in [-1, 1]: the fit's variable
         normalised = scale(add_constant(sub, -fit.center), fit.inv_radius)
         composed = compose_univariate(fit.coeffs, normalised)
     rem_lo = rounding.add_down(composed.rem_lo, fit.err_lo)
     rem_hi = rounding.add_up(composed.rem_hi, fit.err_hi)
     data = composed.data
-    if name != "relu":
+    if name != "relu" and not polar:
         # where [act(lo), act(hi)] (a constant model) is narrower than the fit's remainder
         # alone, use it: both enclose act(y)
         const_lo, const_hi = interval_activation(name, lo, hi)

@@ -5,8 +5,12 @@ tracing values: sums and products by constants become affine combinations of gra
 while sin, cos, signed_square, abs and products of two non-constant values become nodes.
 Evaluating the graph then costs a few stacked operations per LEVEL instead of a few per
 operation: the arguments of all nodes of a level are one matrix product over the forms
-computed so far, and each kind of node is applied once to all of them (shield.reach.
-affine_form's functions on a stacked batch). With `dual=True` the traced function is the
+computed so far, and the level's nodes, renumbered so that each level is one contiguous
+block ordered by kind, are evaluated together (shield.runtime.compiled_levels: one wide pass
+for the generators of every node, the per-kind scalars on small arrays; the same bounds as
+shield.reach.affine_form's functions). Node forms live in ONE array (nodes, rows, 1 +
+generators), centre in column 0, so a level reads its arguments with one matrix product and
+writes its results in place. With `dual=True` the traced function is the
 forward derivative (value, tangent) -> J(value) tangent (affine_form.Dual over the tracer).
 
 Rounding: a combination's coefficients are computed at trace time in floating point; each
@@ -22,9 +26,8 @@ from typing import Any
 import numpy as np
 
 from shield.reach import rounding
-from shield.reach.affine_form import Affine, Dual, absolute, make_dual_ops, multiply
-from shield.reach.affine_form import signed_square as affine_signed_square
-from shield.reach.affine_form import sin_cos as affine_sin_cos
+from shield.reach.affine_form import Affine, Dual, make_dual_ops
+from shield.runtime.compiled_levels import KINDS, Combination, Level
 
 __all__ = ["CompiledRhs"]
 
@@ -119,44 +122,36 @@ class _Ops:
         self.cos = lambda a: tracer.node("cos", a)
         self.signed_square = lambda a: tracer.node("ss", a)
         self.abs = lambda a: tracer.node("abs", a)
+        self.sign = lambda a: tracer.node("sign", a)
 
 
-class _Combination:
-    """Rows of affine combinations over the first `width` nodes, as dense matrices."""
-
-    def __init__(self, lins: list[_Lin], width: int) -> None:
-        self.coeff = np.zeros((len(lins), width))
-        self.error = np.zeros((len(lins), width))
-        self.const = np.array([lin.const for lin in lins])
-        self.const_err = np.array([lin.const_err for lin in lins])
-        for i, lin in enumerate(lins):
-            for j, (c, e) in lin.terms.items():
-                self.coeff[i, j], self.error[i, j] = c, e
-        self.abs_coeff = np.abs(self.coeff)
-        used = (self.coeff != 0) | (self.error != 0)
-        self.terms = int(max(1, used.sum(axis=1).max(initial=0) + 1))
-
-    def apply(self, c: np.ndarray, g: np.ndarray, r: np.ndarray, mag: np.ndarray):
-        """Forms (K, B) of the rows from node forms c (N, B), g (N, B, W), r (N, B);
-        mag (N, B) >= |c| + sum |g| + r of each node."""
-        n, batch, width = g.shape
-        new_c = self.coeff @ c + self.const[:, None]
-        new_g = (self.coeff @ g.reshape(n, batch * width)).reshape(-1, batch, width)
-        # rounding of the products and sums: |A| mag bounds every term's magnitude
-        rounding_error = rounding.accumulated_error(
-            self.abs_coeff @ mag + np.abs(self.const)[:, None], self.terms, width + 1
-        )
-        new_r = rounding.sum_up(
-            rounding.inflate_nonneg(self.abs_coeff @ r, self.terms),
-            rounding.inflate_nonneg(self.error @ mag, self.terms),
-            self.const_err[:, None],
-            rounding_error,
-        )
-        return new_c, new_g, new_r
+def _lin(tracer: _Tracer, value: Any) -> _Lin:
+    """A traced output (a constant becomes a constant combination; None an exact zero)."""
+    if isinstance(value, _Lin):
+        return value
+    return _Lin(tracer, {}, 0.0 if value is None else float(value))
 
 
-def _flat(c: np.ndarray, g: np.ndarray, r: np.ndarray) -> Affine:
-    return Affine(c.reshape(-1), g.reshape(-1, g.shape[-1]), r.reshape(-1))
+def _jet_outputs(rhs: Callable, x: list, u: list, ops: _Ops, order: int, tracer: _Tracer):
+    """The time derivatives x', x'' (order 2) and x''' (order 3) of x' = rhs(x, u), u held:
+    x'  = f(x),  x'' = J(x) f(x)  (forward mode: f on Dual(x, f)),
+    x''' = d/dt x'' = J(x) x'' + f''(x)[f, f]  (f on the hyper-dual
+           Dual(Dual(x, f), Dual(f, x'')): its derivative of the derivative)."""
+    first = [_lin(tracer, v) for v in rhs(x, u, ops)]
+    dual_ops = make_dual_ops(ops)
+    held = [Dual(a, None) for a in u]
+    duals = rhs([Dual(a, b) for a, b in zip(x, first, strict=True)], held, dual_ops)
+    second = [_lin(tracer, d.d if isinstance(d, Dual) else None) for d in duals]
+    if order == 2:
+        return first + second
+    hyper_ops = make_dual_ops(dual_ops)
+    state = [Dual(Dual(a, b), Dual(b, c)) for a, b, c in zip(x, first, second, strict=True)]
+    hyper = rhs(state, [Dual(k, None) for k in held], hyper_ops)
+    third = []
+    for d in hyper:
+        inner = d.d if isinstance(d, Dual) else None
+        third.append(_lin(tracer, inner.d if isinstance(inner, Dual) else None))
+    return first + second + third
 
 
 class CompiledRhs:
@@ -165,13 +160,20 @@ class CompiledRhs:
     plain: inputs = n states + m controls, outputs the n derivatives.
     dual=True: inputs = n states + n tangents + m controls (held: zero tangent), outputs
     the n derivatives' time derivatives J(state) tangent (zero outputs as exact zeros).
+    jet=2 / 3: inputs = n states + m controls (held), outputs x', x'' (and x''') of the
+    solution through the state, n each (see _jet_outputs).
     """
 
-    def __init__(self, rhs: Callable, n_states: int, n_controls: int, dual: bool = False):
+    def __init__(
+        self, rhs: Callable, n_states: int, n_controls: int, dual: bool = False, jet: int = 0
+    ):
         tracer = _Tracer()
         ops = _Ops(tracer)
         x = [tracer.input() for _ in range(n_states)]
-        if dual:
+        if jet:
+            u = [tracer.input() for _ in range(n_controls)]
+            outputs = _jet_outputs(rhs, x, u, ops, jet, tracer)
+        elif dual:
             t = [tracer.input() for _ in range(n_states)]
             u = [tracer.input() for _ in range(n_controls)]
             duals = rhs([Dual(a, b) for a, b in zip(x, t, strict=True)],
@@ -183,50 +185,7 @@ class CompiledRhs:
             outputs = [v if isinstance(v, _Lin) else _Lin(tracer, {}, float(v)) for v in
                        rhs(x, u, ops)]  # fmt: skip
         self.n_inputs = sum(1 for kind, _ in tracer.nodes if kind == "input")
-        self._levels = self._schedule(tracer.nodes, outputs)
-        self._outputs = _Combination(outputs, len(tracer.nodes))
-        self._n_nodes = len(tracer.nodes)
-
-    def _schedule(self, nodes, outputs):
-        """Per level: (node ids, kinds, argument combination over all nodes)."""
-        needed: set[int] = set()
-        stack = [j for lin in outputs for j in lin.terms]
-        while stack:
-            j = stack.pop()
-            if j in needed:
-                continue
-            needed.add(j)
-            stack.extend(k for arg in nodes[j][1] for k in arg.terms)
-        depth: dict[int, int] = {}
-        for j, (kind, args) in enumerate(nodes):
-            if kind == "input":
-                depth[j] = 0
-            else:
-                depth[j] = 1 + max((depth[k] for a in args for k in a.terms), default=0)
-        levels = []
-        for level in range(1, max(depth.values(), default=0) + 1):
-            ids = [j for j in sorted(needed) if depth[j] == level]
-            if not ids:
-                continue
-            args = [arg for j in ids for arg in nodes[j][1]]
-            # argument rows of each node in `args`, grouped by kind
-            position, groups = 0, {}
-            for j in ids:
-                kind = "trig" if nodes[j][0] in ("sin", "cos") else nodes[j][0]
-                width = len(nodes[j][1])
-                entry = groups.setdefault(kind, ([], [[] for _ in range(width)]))
-                entry[0].append(j)
-                for w in range(width):
-                    entry[1][w].append(position + w)
-                position += width
-            grouped = []
-            for kind, (node_ids, rows) in groups.items():
-                arrays = tuple(np.array(rw) for rw in rows)
-                if kind == "trig":  # sin and cos share one evaluation: rows say which is cos
-                    arrays += (np.array([nodes[j][0] == "cos" for j in node_ids]),)
-                grouped.append((kind, np.array(node_ids), arrays))
-            levels.append((np.array(ids), grouped, _Combination(args, len(nodes))))
-        return levels
+        self._levels, self._outputs, self._n_nodes = _schedule(tracer.nodes, outputs, self.n_inputs)
 
     def __call__(self, inputs: list[Affine]) -> list[Affine]:
         """inputs: forms (B,) sharing W generators -> output forms."""
@@ -239,40 +198,73 @@ class CompiledRhs:
 
     def stacked(self, c_in: np.ndarray, g_in: np.ndarray, r_in: np.ndarray):
         """Inputs stacked: c (n_in, B), g (n_in, B, W), r (n_in, B) -> outputs, same layout."""
-        n_in, batch = c_in.shape
-        width = g_in.shape[-1]
-        c = np.zeros((self._n_nodes, batch))
-        g = np.zeros((self._n_nodes, batch, width))
-        r = np.zeros((self._n_nodes, batch))
-        c[:n_in], g[:n_in], r[:n_in] = c_in, g_in, r_in
-        mag = rounding.sum_up(np.abs(c), rounding.abs_sum_up(g), r)
-        for ids, groups, combination in self._levels:
-            a_c, a_g, a_r = combination.apply(c, g, r, mag)
-            for kind, node_ids, rows in groups:
-                form = self._apply(kind, rows, a_c, a_g, a_r)
-                k = node_ids.size
-                c[node_ids] = form.c.reshape(k, batch)
-                g[node_ids] = form.g.reshape(k, batch, width)
-                r[node_ids] = form.r.reshape(k, batch)
-            mag[ids] = rounding.sum_up(np.abs(c[ids]), rounding.abs_sum_up(g[ids]), r[ids])
-        return self._outputs.apply(c, g, r, mag)
+        return self.evaluate((c_in, g_in, r_in))
 
-    @staticmethod
-    def _apply(kind: str, rows: tuple[np.ndarray, ...], a_c, a_g, a_r) -> Affine:
-        """One kind of node on its argument rows (stacked: one call for all of them)."""
-        if kind == "mul":
-            left, right = rows
-            return multiply(_flat(a_c[left], a_g[left], a_r[left]),
-                            _flat(a_c[right], a_g[right], a_r[right]))  # fmt: skip
-        arg = _flat(a_c[rows[0]], a_g[rows[0]], a_r[rows[0]])
-        if kind == "trig":
-            sine, cosine = affine_sin_cos(arg)
-            is_cos = np.repeat(rows[1], a_c.shape[1])  # per flattened (node, row)
-            return Affine(
-                np.where(is_cos, cosine.c, sine.c),
-                np.where(is_cos[:, None], cosine.g, sine.g),
-                np.where(is_cos, cosine.r, sine.r),
-            )
-        if kind == "ss":
-            return affine_signed_square(arg)
-        return absolute(arg)
+    def evaluate(self, *parts: tuple[np.ndarray, np.ndarray, np.ndarray]):
+        """stacked() of the parts' forms (c (k, B), g (k, B, W), r (k, B) each) concatenated
+        along their first axis (written straight into the node array: no concatenation)."""
+        batch, width = parts[0][1].shape[1:]
+        G = np.empty((self._n_nodes, batch, width + 1))  # every node is written before use
+        RM = np.empty((self._n_nodes, 2, batch))
+        n_in = 0
+        for c_part, g_part, r_part in parts:
+            k = c_part.shape[0]
+            G[n_in : n_in + k, :, 0], G[n_in : n_in + k, :, 1:] = c_part, g_part
+            RM[n_in : n_in + k, 0] = r_part
+            n_in += k
+        inputs = G[:n_in]
+        # magnitude |c| + sum |g| + r (W + 2 roundings)
+        RM[:n_in, 1] = rounding.inflate_nonneg(
+            np.abs(inputs[:, :, 0]) + np.abs(inputs[:, :, 1:]).sum(axis=-1) + RM[:n_in, 0],
+            width + 2,
+        )
+        for level in self._levels:
+            level.evaluate(G, RM)
+        forms, r = self._outputs.apply(G, RM)
+        return forms[..., 0], forms[..., 1:], r
+
+
+def _combination(lins: list[_Lin], new_id: dict[int, int], width: int) -> Combination:
+    """The rows `lins` over the renumbered nodes (new_id: old node -> new node)."""
+    coeff = np.zeros((len(lins), width))
+    error = np.zeros((len(lins), width))
+    for i, lin in enumerate(lins):
+        for j, (c, e) in lin.terms.items():
+            coeff[i, new_id[j]], error[i, new_id[j]] = c, e
+    return Combination(coeff, error, [lin.const for lin in lins],
+                       [lin.const_err for lin in lins])  # fmt: skip
+
+
+def _schedule(nodes, outputs, n_inputs: int):
+    """(levels, output combination, node count): the nodes the outputs need, renumbered
+    inputs first, then level by level (a node's level: 1 + the deepest of its arguments),
+    within a level by kind (compiled_levels.KINDS: products first)."""
+    needed: set[int] = set()
+    stack = [j for lin in outputs for j in lin.terms]
+    while stack:
+        j = stack.pop()
+        if j in needed:
+            continue
+        needed.add(j)
+        stack.extend(k for arg in nodes[j][1] for k in arg.terms)
+    depth: dict[int, int] = {}
+    for j, (kind, args) in enumerate(nodes):
+        depth[j] = 0 if kind == "input" else 1 + max(
+            (depth[k] for a in args for k in a.terms), default=0)  # fmt: skip
+    new_id = {j: j for j in range(n_inputs)}  # inputs come first, in order
+    levels = []
+    for level in range(1, max(depth.values(), default=0) + 1):
+        ids = [j for j in sorted(needed) if depth[j] == level]
+        if not ids:
+            continue
+        kind_of = {j: "trig" if nodes[j][0] in ("sin", "cos") else nodes[j][0] for j in ids}
+        ids.sort(key=lambda j: KINDS.index(kind_of[j]))
+        start = len(new_id)
+        for j in ids:
+            new_id[j] = len(new_id)
+        # argument rows: every node's (first) argument, then the products' second ones
+        args = [nodes[j][1][0] for j in ids] + [nodes[j][1][1] for j in ids if kind_of[j] == "mul"]
+        counts = {kind: sum(1 for j in ids if kind_of[j] == kind) for kind in KINDS}
+        is_cos = np.array([nodes[j][0] == "cos" for j in ids if kind_of[j] == "trig"], dtype=bool)
+        levels.append(Level(start, counts, is_cos, _combination(args, new_id, start)))
+    return levels, _combination(list(outputs), new_id, len(new_id)), len(new_id)

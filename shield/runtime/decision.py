@@ -9,12 +9,25 @@ Each period (DESIGN.md, issue 7):
    steps 2..N under the policy network itself, which sees the state plus a bounded
    observation error; the vehicle body must stay clear of every cage wall on every
    whole-period enclosure (between sampling instants too).
-3. Verified -> approve. Also approved: a proposal whose backup plan (the proposal at step 1,
-   then a fallback held for steps 2..N) is verified; that plan is committed. Otherwise each
-   fallback candidate (configs/shield.toml) is verified as a command held for N steps; the
-   first that verifies is sent (and committed). If none does, the committed plan of an
-   earlier decision is continued while it covers the period; else neutral, unverified, and
-   an alarm.
+3. Candidates (shield.runtime.candidates), all verified in one fast_reach batch: the
+   proposal then the policy; the proposal then each fallback (backup plans); each fallback
+   from step 1. Fallbacks are held commands or state-feedback laws (configs/shield.toml; a
+   law's command is computed from the estimate mean, and its rows are verified with the law
+   acting on the reach set plus its observation-noise bound; its first command held is a
+   candidate too). Fallback rows are proven for up to plan_steps steps.
+   Approve: the proposal with a proven continuation (a backup plan, or the policy). Every
+   proven continuation is committed as a plan (plans.py); held ones are preferred.
+   Veto: the first fallback (configuration order) proven from step 1 is sent and committed,
+   with the other proven fallbacks that start with the same command as spares; for
+   engaged_steps periods after that, a backup plan alone does not hand control back to the
+   policy (the proposal then the policy must be proven): that ends the approve / back-off
+   livelock at the cage opening (benchmarks/results/shield_loop.md).
+   With require_held_plan, a command is committed only when a held-command plan starting
+   with it is proven (a law's plan needs the estimate within its noise bound to go on).
+   Nothing proven: the committed plan goes on (a held command, or a law while the estimate is
+   within its noise bound) while its proof covers the period; else neutral, unverified, with
+   an alarm. Any command that is not a committed plan's step clears the plans: their proofs
+   assumed their own commands.
 4. A decision that overruns its deadline fails closed to neutral: a late answer is no answer.
 """
 
@@ -27,12 +40,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from bus.messages import Command, ShieldDecision, StateEstimate
+from shield.runtime import candidates
+from shield.runtime.candidates import Row, split_box
+from shield.runtime.plans import NO_BOXES, UNVERIFIED, Check, Plan
 from shield.runtime.settings import ShieldSettings
 
 __all__ = ["DecisionInput", "Shield", "held_command_network", "split_box"]
 
 NEUTRAL = np.zeros(4)
-_NO_BOXES = np.zeros((0, 8))
+_NO_BOXES = NO_BOXES
+_UNVERIFIED = UNVERIFIED
+_Check = Check
 
 
 @dataclass(frozen=True)
@@ -44,56 +62,12 @@ class DecisionInput:
     now: float
 
 
-def split_box(
-    lo: np.ndarray, hi: np.ndarray, dims: tuple[int, ...]
-) -> tuple[np.ndarray, np.ndarray]:
-    """The box (n,) bisected along each of `dims`: (2^len(dims), n) pieces covering it."""
-    piece_lo, piece_hi = np.asarray(lo, float)[None], np.asarray(hi, float)[None]
-    for d in dims:
-        mid = 0.5 * (piece_lo[:, d] + piece_hi[:, d])
-        lower_hi, upper_lo = piece_hi.copy(), piece_lo.copy()
-        lower_hi[:, d], upper_lo[:, d] = mid, mid  # the halves share `mid`: nothing is lost
-        piece_lo = np.concatenate([piece_lo, upper_lo])
-        piece_hi = np.concatenate([lower_hi, piece_hi])
-    return piece_lo, piece_hi
-
-
 def held_command_network(command: np.ndarray, n_inputs: int = 8):
     """A network whose output is `command` for every input (a held fallback as a controller)."""
     from shield.reach.network import Layer, Network
 
     command = np.asarray(command, dtype=float)
     return Network(layers=(Layer(np.zeros((command.size, n_inputs)), command, "affine"),))
-
-
-@dataclass(frozen=True)
-class _Check:
-    verified: bool
-    reason: str
-    lower: np.ndarray  # (K, 8) whole-period boxes of steps 1..K
-    upper: np.ndarray
-
-
-_UNVERIFIED = _Check(False, "", _NO_BOXES, _NO_BOXES)
-
-
-@dataclass
-class _Plan:
-    """A verified plan: `command` held for steps 2..N of the decision that made it.
-
-    lower/upper: that decision's whole-period boxes per step; steps_left: periods still
-    covered. Continuing it is sound while the commands applied are the plan's (the shield
-    sends them; the driver's dead-man would only send neutral if the shield went silent).
-    """
-
-    name: str
-    command: np.ndarray
-    lower: np.ndarray
-    upper: np.ndarray
-    steps_left: int
-
-    def __post_init__(self) -> None:
-        self.steps = self.steps_left
 
 
 class Shield:
@@ -126,8 +100,10 @@ class Shield:
         self.dynamics = BlueROVDynamics(self.params)
         self.network = network if network is not None else actor_network()
         self.collision = SafeSetProperty(CageCollisionCheck(self.cage))
-        self.held_networks = {
-            f.name: held_command_network(np.asarray(f.command)) for f in settings.fallbacks
+        self.held_networks = {  # engine "taylor": held fallbacks as constant networks
+            f.name: held_command_network(np.asarray(f.command))
+            for f in settings.fallbacks
+            if f.kind == "held"
         }
         self.reach_settings = ReachSettings(
             taylor_order=settings.taylor_order,
@@ -146,7 +122,10 @@ class Shield:
         )
         self._seq = 0
         self._recent_sent: deque[np.ndarray] = deque(maxlen=3)
-        self._plan: _Plan | None = None
+        self._plans: list[Plan] = []  # committed plans sharing the commands sent so far
+        self._committed_now = False  # set by _commit, consumed by _finish
+        self._engaged_left = 0  # periods the engaged fallback keeps control (engaged_steps)
+        self._feedback_networks: dict = {}
 
     # -- verification -------------------------------------------------------------------
     def recent_command_box(self) -> tuple[np.ndarray, np.ndarray]:
@@ -211,69 +190,21 @@ class Shield:
             return new_lo, new_hi
         return None
 
+    def candidate_rows(self, proposal: np.ndarray | None, mean: np.ndarray) -> list[Row]:
+        """The rows of one decision (shield.runtime.candidates.candidate_rows)."""
+        return candidates.candidate_rows(self, proposal, mean)
+
+    def verify_rows(
+        self, lo: np.ndarray, hi: np.ndarray, proposal: np.ndarray | None, mean=None
+    ) -> list[tuple[Row, Check]]:
+        """Every candidate row with its check (shield.runtime.candidates.verify_rows)."""
+        return candidates.verify_rows(self, lo, hi, proposal, mean)
+
     def check_candidates(
-        self, lo: np.ndarray, hi: np.ndarray, proposal: np.ndarray | None
-    ) -> tuple[_Check | None, list[tuple[str, np.ndarray, _Check]], list]:
-        """Verify the proposal (if any), the proposal followed by each fallback held (backup
-        plans), and every fallback held, in ONE fast_reach batch.
-
-        Each candidate's box is bisected along settings.split_dims (2^k pieces, extra rows
-        cost little next to the per-step overhead); a candidate is verified when every piece
-        is. Returns (the proposal's check or None, [(fallback name, command, check), ...] in
-        configuration order, [(name, backup command, check), ...] likewise); a check's boxes
-        are the hull of its pieces' whole-period boxes (unbounded after a piece stopped).
-        """
-        from shield.runtime.fast_reach import fast_reach
-
-        commands = [np.asarray(f.command, dtype=float) for f in self.settings.fallbacks]
-        names = [f.name for f in self.settings.fallbacks]
-        later = list(commands)  # held fallbacks: the same command at every step
-        if proposal is not None:
-            proposal = np.asarray(proposal, dtype=float)
-            # rows: the proposal then the policy; the proposal then each fallback held (a
-            # backup plan); then each fallback held from step 1
-            commands = [proposal] + [proposal] * len(names) + commands
-            later = [proposal] + later + later
-        piece_lo, piece_hi = split_box(lo, hi, self.settings.split_dims)
-        candidates, pieces = len(commands), piece_lo.shape[0]
-        use_network = np.zeros(candidates, dtype=bool)
-        use_network[0] = proposal is not None
-        try:
-            result = fast_reach(
-                self.dynamics,
-                self.network,
-                np.tile(piece_lo, (candidates, 1)),
-                np.tile(piece_hi, (candidates, 1)),
-                np.repeat(np.vstack(commands), pieces, axis=0),
-                np.repeat(use_network, pieces),
-                self.settings.horizon_steps,
-                self.settings.control_period_s,
-                self.settings.noise_array,
-                self.collision.hook.check_batch,
-                self.fast_settings,
-                later_control=np.repeat(np.vstack(later), pieces, axis=0),
-            )
-        except (ArithmeticError, ValueError) as err:  # a failed enclosure proves nothing
-            failed = _Check(False, f"verification failed: {err}", _NO_BOXES, _NO_BOXES)
-            checks = [failed] * candidates
-        else:
-            checks = []
-            for k in range(candidates):
-                part = slice(k * pieces, (k + 1) * pieces)
-                verified = bool(np.all(result.verified[part]))
-                steps = int(result.steps_done[part].min())
-                failing = [r for r in result.reasons[part] if r]
-                reason = "verified" if verified else failing[0]
-                box_lo = result.period_lower[part, :steps].min(axis=0)
-                box_hi = result.period_upper[part, :steps].max(axis=0)
-                checks.append(_Check(verified, reason, box_lo, box_hi))
-        held_rows = slice(candidates - len(names), candidates)
-        fallbacks = list(zip(names, commands[held_rows], checks[held_rows], strict=True))
-        if proposal is None:
-            return None, fallbacks, []
-        backup_rows = slice(1, 1 + len(names))
-        backups = list(zip(names, later[backup_rows], checks[backup_rows], strict=True))
-        return checks[0], fallbacks, backups
+        self, lo: np.ndarray, hi: np.ndarray, proposal: np.ndarray | None, mean=None
+    ) -> tuple[Check | None, list[tuple[str, np.ndarray, Check]], list]:
+        """(proposal's check, fallbacks from step 1, backup plans): candidates.check_candidates."""
+        return candidates.check_candidates(self, lo, hi, proposal, mean)
 
     def check(
         self, lo: np.ndarray, hi: np.ndarray, command: np.ndarray, held: str | None = None
@@ -321,7 +252,7 @@ class Shield:
             return "state estimate flagged invalid"
         if inp.now - estimate.stamp > self.settings.max_estimate_age_s:
             return f"state estimate stale ({inp.now - estimate.stamp:.3f} s old)"
-        if not (np.all(np.isfinite(estimate.lower)) and np.all(np.isfinite(estimate.upper))):
+        if not all(np.all(np.isfinite(v)) for v in (estimate.lower, estimate.upper, estimate.mean)):
             return "state estimate not finite"
         return None
 
@@ -394,6 +325,8 @@ class Shield:
                 _UNVERIFIED,
             )
         for fallback in self.settings.fallbacks:
+            if fallback.kind != "held":  # feedback fallbacks: engine "affine" only
+                continue
             command = np.asarray(fallback.command, dtype=float)
             outcome = self.check(lo, hi, command, held=fallback.name)
             if outcome.verified:
@@ -410,52 +343,118 @@ class Shield:
         lo: np.ndarray,
         hi: np.ndarray,
     ) -> ShieldDecision:
-        """Steps 2-3 of the module docstring with every candidate in one batch.
+        """Steps 2-3 of the module docstring with every candidate verified in batches.
 
-        Also approves a proposal whose backup plan (the proposal, then a fallback held for
-        N - 1 steps) is verified, and commits that plan: if a later decision can verify
-        nothing, the shield continues the committed plan, which an earlier decision proved
-        safe, instead of sending unverified neutral.
+        Approve: the proposal with a verified continuation (a backup plan, or the policy
+        itself); the continuation is committed. Veto: the first fallback (configuration
+        order) verified from step 1, committed. Else the committed plan goes on while its
+        proof covers the period and it can be executed soundly (plans.py), else neutral.
         """
         proposal = np.asarray(inp.proposal.as_tuple(), dtype=float)  # type: ignore[union-attr]
-        outcome, fallbacks, backups = self.check_candidates(lo, hi, proposal)
-        assert outcome is not None
-        backup = next(((n, c, k) for n, c, k in backups if k.verified), None)
-        if outcome.verified or backup is not None:
-            if backup is not None:
-                self._commit(backup[0], backup[1], backup[2])
+        mean = np.asarray(inp.estimate.mean, dtype=float)  # type: ignore[union-attr]
+        checked = self.verify_rows(lo, hi, proposal, mean)
+        policy = next((c for r, c in checked if r.role == "policy"), UNVERIFIED)
+        continuations = [(r, c) for r, c in checked if r.role == "backup" and c.verified]
+        if policy.verified:
+            continuations.append(next((r, c) for r, c in checked if r.role == "policy"))
+        engaged = self._engaged_left > 0
+        self._engaged_left = max(0, self._engaged_left - 1)
+        if engaged and not policy.verified:
+            # a fallback is engaged: a backup plan alone does not hand control back to the
+            # policy (that is what livelocks at the opening: one proposal approved, the next
+            # vetoed); only a proof that the policy itself is safe does
+            continuations = []
+        if self.settings.require_held_plan and not any(r.later is not None
+                                                       for r, _ in continuations):  # fmt: skip
+            continuations = []  # a law's plan alone may become unexecutable (plans.py)
+        if continuations:
+            # every verified continuation shares this step's command: all are committed
+            # (spares); the one proven longest, held first, justifies the approval
+            continuations.sort(key=lambda rc: (rc[0].later is not None, rc[1].proven_steps),
+                               reverse=True)  # fmt: skip
+            row, check = continuations[0]
+            self._commit(continuations)
+            if policy.verified:
+                reason, shown = f"proposal verified (policy follows; plan {row.name})", policy
             else:
-                self._plan = None
-            reason = (
-                "proposal verified (policy follows)"
-                if outcome.verified
-                else f"proposal verified with backup plan {backup[0]}"  # type: ignore[index]
-            )
-            check = outcome if outcome.verified else backup[2]  # type: ignore[index]
-            return self._finish(inp, started, "approve", reason, proposal, "", check)
-        verdict, reason = "veto", f"proposal not proven safe ({outcome.reason})"
-        for name, command, check in fallbacks:
+                reason, shown = f"proposal verified with backup plan {row.name}", check
+            return self._finish(inp, started, "approve", reason, proposal, "", shown)
+        verdict, reason = "veto", f"proposal not proven safe ({policy.reason})"
+        order = []
+        for f in self.settings.fallbacks:
+            order += [f.name] if f.kind == "held" else [f.name, f"{f.name}/held"]
+        own = {r.name: (r, c) for r, c in checked if r.role == "own"}
+        for name in order:
+            row, check = own[name]
             if check.verified:
-                self._commit(name, command, check)
-                return self._finish(inp, started, verdict, reason, command, name, check)
-        if self._plan is not None and self._plan.steps_left > 0:
-            plan = self._plan
-            plan.steps_left -= 1
-            step = plan.steps - plan.steps_left  # this period's step of the committed plan
-            check = _Check(True, "committed plan", plan.lower[step:], plan.upper[step:])
-            reason = f"{reason}; continuing the plan {plan.name} verified {step} decision(s) ago"
-            return self._finish(
-                inp, started, verdict, reason, plan.command, f"plan:{plan.name}", check
-            )
+                # the rows that start with the same command are spares of this plan
+                same = [(r, c) for r, c in own.values()
+                        if c.verified and np.array_equal(r.first, row.first)]  # fmt: skip
+                if self.settings.require_held_plan and not any(r.later is not None
+                                                               for r, _ in same):  # fmt: skip
+                    continue
+                self._commit([(row, check)] + [rc for rc in same if rc[0] is not row])
+                self._engaged_left = self.settings.engaged_steps
+                if engaged:
+                    reason = f"{reason}; fallback engaged (backup plans do not hand back)"
+                return self._finish(inp, started, verdict, reason, row.first, name, check)
+        if self._plans:
+            mean_lo_hi = (mean, lo, hi)
+            peeked = [(p, p.peek(*mean_lo_hi)) for p in self._plans]
+            usable = [(p, c) for p, c in peeked if not isinstance(c, str)]
+            if usable:
+                # held (needs no estimate) before feedback, then the longest remaining proof
+                plan, command = max(usable, key=lambda pc: (pc[0].kind == "held",
+                                                            pc[0].steps_left))  # fmt: skip
+                # only plans whose own next command is the one sent stay valid
+                self._plans = [p for p, c in usable if np.array_equal(c, command)]
+                index = plan.advance()
+                for other in self._plans:
+                    if other is not plan:
+                        other.advance()
+                horizon = self.settings.horizon_steps
+                boxes = Check(True, "committed plan", plan.lower[index - 1 : index - 1 + horizon],
+                              plan.upper[index - 1 : index - 1 + horizon])  # fmt: skip
+                reason = f"{reason}; continuing the plan {plan.name} at its step {index}"
+                return self._finish(
+                    inp, started, verdict, reason, command, f"plan:{plan.name}", boxes,
+                    keep_plan=True,
+                )  # fmt: skip
+            reason = f"{reason}; {peeked[0][1]}"
         reason = f"{reason}; no fallback verified: neutral (alarm)"
         return self._finish(
-            inp, started, verdict, reason, NEUTRAL, "neutral_unverified", _UNVERIFIED
+            inp, started, verdict, reason, NEUTRAL, "neutral_unverified", UNVERIFIED
         )
 
-    def _commit(self, name: str, command: np.ndarray, check: _Check) -> None:
-        """Remember a verified plan whose steps 2..N hold `command` (boxes per step)."""
-        steps = self.settings.horizon_steps - 1
-        self._plan = _Plan(name, np.asarray(command, dtype=float), check.lower, check.upper, steps)
+    def _commit(self, rows: list[tuple[Row, Check]]) -> None:
+        """Remember the plans the rows proved (all start with the command sent now): each
+        its later controller for proven_steps steps; the first is the preferred one."""
+        self._plans = [self._plan_of(row, check) for row, check in rows]
+        self._committed_now = True
+
+    def _plan_of(self, row: Row, check: Check) -> Plan:
+        lower, upper = check.plan_lower, check.plan_upper
+        steps_left = check.proven_steps - 1
+        if row.later is not None:
+            return Plan(row.name, "held", lower, upper, steps_left, command=row.later)
+        if row.fallback is None:  # the policy network itself, on the estimate mean
+            from shield.reach.network import network_forward
+
+            network = self.network
+            return Plan(
+                "policy", "feedback", lower, upper, steps_left,
+                law=lambda x: network_forward(network, np.asarray(x)[None])[0],
+                noise=check.noise,
+            )  # fmt: skip
+        return Plan(
+            row.name, "feedback", lower, upper, steps_left,
+            law=row.fallback.command_for, noise=check.noise,
+        )  # fmt: skip
+
+    @property
+    def _plan(self) -> Plan | None:
+        """The preferred committed plan (None: nothing committed)."""
+        return self._plans[0] if self._plans else None
 
     def _finish(
         self,
@@ -465,8 +464,11 @@ class Shield:
         reason: str,
         command: np.ndarray,
         fallback: str,
-        outcome: _Check,
+        outcome: Check,
+        keep_plan: bool = False,
     ) -> ShieldDecision:
+        """Publishable decision; the committed plan survives only if this decision sent its
+        step (just committed, or continued): any other command invalidates its proof."""
         compute_ms = (time.perf_counter() - started) * 1e3
         if compute_ms > self.settings.deadline_ms and outcome.verified:
             verdict, fallback, command, outcome = (
@@ -476,6 +478,10 @@ class Shield:
                 _UNVERIFIED,
             )
             reason = f"deadline overrun ({compute_ms:.1f} ms > {self.settings.deadline_ms} ms)"
+            self._committed_now = keep_plan = False
+        if not (keep_plan or self._committed_now):
+            self._plans = []
+        self._committed_now = False
         self._recent_sent.append(np.asarray(command, dtype=float))
         source = "shield" if verdict == "approve" else f"fallback:{fallback}"
         sent = Command.from_values(command, stamp=inp.now, seq=self._seq, source=source)

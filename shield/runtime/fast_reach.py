@@ -1,25 +1,24 @@
 """The shield's fast closed-loop reach: first-order (affine) models, all candidates in one batch.
 
 Rows of one batch are (candidate, initial box) pairs: the proposal (step 1 its command, steps
-2..N the policy network seeing the state plus a bounded observation error) and each fallback
-(its command held for every step). Each step of a row:
+2..N the policy network seeing the state plus a bounded observation error), a held command,
+or an affine state feedback. Each step of a row:
 
-1. control: the row's fixed command, or the network on the state's affine form plus one fresh
-   noise generator per input (shield.reach.propagate_network, order-1 fused path);
-2. a priori enclosure of the flow over the step (Picard, on boxes): a box F with
-   f(x0 + [0, h] F, u) inside F proves x(t) - x0 in t F for t in [0, h], so
-   P = x0 + [0, h] F encloses the whole step;
-3. end state, second order in h with an integral remainder (u held):
-       x(h) = x0 + h f(x0, u) + int_0^h (h - t) x''(t) dt  in  x0 + h f(x0) + (h^2 / 2) X''
-   where X'' = J(P) f(P) (forward differentiation through the same right-hand side, on P)
-   encloses x''(t) over the step for the same eps (the weight h - t is >= 0);
-4. whole-step box: x(t) = x0 + t f(x0) + (t^2 / 2) X'' for t in [0, h], intersected with P,
-   checked against the cage walls (CageCollisionCheck.check_batch: "safe" or unproven);
-5. remainders become generators (one per state), the least important generators (Girard's
+1. control: the row's fixed command, the network on the state's affine form plus one fresh
+   noise generator per input (fast_controls.network_controls), or u = sat(K (x + e) + o)
+   (fast_controls.feedback_controls); every command saturated to [-1, 1] as the vehicle
+   does (shield.plant.simulate saturates too; the network's tanh output needs no clip);
+2. one validated step per period (fast_step.integrate_step: a priori enclosure proven by a
+   Picard or a second-order Taylor test with epsilon inflation of the failing rows, the end
+   state second order in h with an integral remainder, the whole-step box);
+3. the whole-step box checked by `safe_codes` (e.g. CageCollisionCheck.check_batch):
+   0 safe, > 0 not proven (the row stops, unverified), < 0 goal reached (the row stops,
+   verified: e.g. the box is entirely docked);
+4. remainders become generators (one per state); the least important generators (Girard's
    score) fold back into the remainders so at most `max_generators` stay.
-A row is verified when every one of its N whole-step boxes is safe. Everything is sound
-(rounding via shield.reach.rounding, see shield.reach.affine_form); the tests check the boxes
-against simulated trajectories of the real BlueROV2 loop.
+A row is verified when its own number of steps (row_steps, default `steps`) is proven safe or
+a goal code stops it. Everything is sound (rounding via shield.reach.rounding); the tests
+check the boxes against simulated trajectories of the real BlueROV2 loop.
 """
 
 from __future__ import annotations
@@ -32,36 +31,51 @@ import numpy as np
 
 from shield.reach import rounding
 from shield.reach.affine_form import Affine
+from shield.runtime.fast_controls import feedback_controls, network_controls
+from shield.runtime.fast_step import (
+    FEEDBACK_WIDEN,
+    FIRST_WIDEN,
+    Evaluator,
+    bounds,
+    integrate_step,
+)
+
+# names the coordinator's probe scripts use
+_Evaluator, _bounds, _network_controls = Evaluator, bounds, network_controls
 
 __all__ = ["FastReachSettings", "FastReachResult", "fast_reach"]
-
-RETRY_WIDEN = (
-    0.1  # a failed F grows to f(P)'s hull plus 10% (50%: fewer tries, half the fallbacks lost)
-)
 
 
 @dataclass(frozen=True)
 class FastReachSettings:
     """substeps: integration steps per control period (a power of two: exact step sizes).
     max_generators: generators kept between steps (the rest fold into remainders).
-    validation_tries: a priori enclosure attempts per step before the row is unproven.
+    validation_tries: a priori enclosure attempts per step (retries: failing rows only).
     mode, symbolic: the network's ReLU handling and symbolic remainder (NetworkReachSettings).
     control_symbols: the network's own (neuron) symbols kept in the controls per row.
     max_halvings: a row whose step is not validated is redone as two half steps, this
     many times at most (the other rows keep their single step).
+    order: 2 (x0 + h f0 + h^2/2 x''(P)) or 3 (x0 + h f0 + h^2/2 x''(x0) + h^3/6 x'''(P),
+    the second-order term correlated with the start), see fast_step.
+    remainder_generators: order 3 evaluates x'''(P) on forms with only this many
+    generators per row (the others folded into remainders; the jets' cost grows with them).
     """
 
     substeps: int = 1
     max_generators: int = 24
-    validation_tries: int = 3  # 4 verified no more fallbacks on 80 benchmark states, cost more
+    validation_tries: int = 6
     mode: str = "optimized"
     symbolic: bool = True
     control_symbols: int = 16
-    max_halvings: int = 0  # 1: +1 of 80 fallbacks verified, p99 2.5x (measured)
+    max_halvings: int = 0
+    order: int = 3
+    remainder_generators: int = 10
 
     def __post_init__(self) -> None:
         if self.substeps < 1 or self.substeps & (self.substeps - 1):
             raise ValueError(f"substeps must be a power of two >= 1, got {self.substeps}")
+        if self.order not in (2, 3):
+            raise ValueError(f"order must be 2 or 3, got {self.order}")
         if self.max_generators < 1 or self.validation_tries < 1:
             raise ValueError("max_generators and validation_tries must be >= 1")
 
@@ -69,15 +83,18 @@ class FastReachSettings:
 @dataclass(frozen=True)
 class FastReachResult:
     """verified (B,) bool; reasons: per row "" (verified) or why not; steps_done (B,) int
-    (steps analysed); period_lower/upper (B, K, n) whole-period boxes of steps 1..K (K =
-    steps reached by any row): -inf/+inf after a row stopped and at a step that was not
-    validated (an unproven cage check still has a sound box)."""
+    (steps analysed: the row's own horizon when verified, the goal step when a goal code
+    stopped it); goal_reached (B,) bool (stopped verified by a negative safe code);
+    period_lower/upper (B, K, n) whole-period boxes of steps 1..K (K = steps reached by any
+    row): -inf/+inf after a row stopped and at a step that was not validated (an unproven
+    cage check still has a sound box)."""
 
     verified: np.ndarray
     reasons: tuple[str, ...]
     steps_done: np.ndarray
     period_lower: np.ndarray
     period_upper: np.ndarray
+    goal_reached: np.ndarray
 
 
 # ---------------------------------------------------------------------- layout helpers
@@ -90,11 +107,6 @@ def _pad(g: np.ndarray, n_generators: int) -> np.ndarray:
     return np.concatenate([g, pad], axis=-1)
 
 
-def _bounds(c: np.ndarray, g: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    rho = rounding.add_up(rounding.abs_sum_up(g), r)
-    return rounding.add_down(c, -rho), rounding.add_up(c, rho)
-
-
 def _from_box(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Boxes (B, n) as forms: mid + rad_i eps_i (one generator per state)."""
     mid = 0.5 * (lo + hi)
@@ -105,13 +117,7 @@ def _from_box(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, n
     return mid, g, np.zeros_like(mid)
 
 
-def _add_interval(form: Affine, lo: np.ndarray, hi: np.ndarray) -> Affine:
-    """form + [lo, hi] (the interval as centre shift plus radius)."""
-    mid = 0.5 * (lo + hi)
-    rad = np.maximum(rounding.sub_up(hi, mid), rounding.sub_up(mid, lo))
-    c = form.c + mid
-    r = rounding.sum_up(form.r, rad, rounding.single_op_error(np.abs(c), 1))
-    return Affine(c, form.g, r)
+_NO_COMPACTION = 1 << 30  # keep every generator (only append the remainders)
 
 
 def _compact_and_symbolize(c, g, r, keep: int):
@@ -122,7 +128,9 @@ def _compact_and_symbolize(c, g, r, keep: int):
         magnitude = np.abs(g)
         score = magnitude.sum(axis=1) - magnitude.max(axis=1)  # (B, G)
         order = np.argsort(-score, axis=1, kind="stable")
-        sorted_g = np.take_along_axis(g, order[:, None, :], axis=2)
+        sorted_g = g[
+            np.arange(batch)[:, None, None], np.arange(n)[None, :, None], order[:, None, :]
+        ]
         r = rounding.add_up(r, rounding.abs_sum_up(sorted_g[..., keep:]))
         g = sorted_g[..., :keep]
     new = np.zeros((batch, n, n))
@@ -130,159 +138,79 @@ def _compact_and_symbolize(c, g, r, keep: int):
     return c, np.concatenate([g, new], axis=2), np.zeros_like(r)
 
 
+def _rows_of(forms: list[Affine], rows: np.ndarray) -> list[Affine]:
+    if rows.size == forms[0].c.shape[0] and np.array_equal(rows, np.arange(rows.size)):
+        return forms  # every row, in order (forms are immutable: no copy)
+    return [Affine(f.c[rows], f.g[rows], f.r[rows]) for f in forms]
+
+
+def _held(values: np.ndarray) -> list[Affine]:
+    """Fixed commands (B, m), saturated to [-1, 1] (exact), as forms."""
+    values = np.clip(values, -1.0, 1.0)
+    return [Affine.constant(values[:, j], 0) for j in range(values.shape[1])]
+
+
 # ---------------------------------------------------------------------- one step
 
 
-Rhs = Callable[[list, list, Any], list]
-
-
-class _Evaluator:
-    """The dynamics traced once (CompiledRhs, cached per dynamics object): f(x, u) and the
-    dual J(x) t on stacked forms (n, B) / (n, B, W) / (n, B)."""
-
-    _cache: dict[int, tuple[Any, Any, Any]] = {}
-
-    def __init__(self, dynamics: Any) -> None:
-        from shield.runtime.compiled_rhs import CompiledRhs
-
-        cached = self._cache.get(id(dynamics))
-        if cached is None or cached[0] is not dynamics:
-            n, m = dynamics.n_states, dynamics.n_controls
-            cached = (
-                dynamics,
-                CompiledRhs(dynamics.rhs, n, m),
-                CompiledRhs(dynamics.rhs, n, m, dual=True),
-            )
-            self._cache[id(dynamics)] = cached
-        self.plain, self.dual = cached[1], cached[2]
-
-
-Forms = tuple[np.ndarray, np.ndarray, np.ndarray]  # c (n, B), g (n, B, W), r (n, B)
-
-
-def _cat(*forms: Forms) -> Forms:
-    return tuple(np.concatenate(parts) for parts in zip(*forms, strict=True))  # type: ignore
-
-
-def _scaled(x: Forms, k: float) -> Forms:
-    """k x, every coefficient rounded once (its error joins r)."""
-    c, g = x[0] * k, x[1] * k
-    error = rounding.single_op_error(np.abs(c) + np.abs(g).sum(axis=-1), g.shape[-1] + 1)
-    return c, g, rounding.add_up(rounding.mul_up(abs(k), x[2]), error)
-
-
-def _added(x: Forms, y: Forms) -> Forms:
-    c, g = x[0] + y[0], x[1] + y[1]
-    error = rounding.single_op_error(np.abs(c) + np.abs(g).sum(axis=-1), g.shape[-1] + 1)
-    return c, g, rounding.sum_up(x[2], y[2], error)
-
-
-def _plus_interval(x: Forms, lo: np.ndarray, hi: np.ndarray) -> Forms:
-    """x + [lo, hi] (centre shift plus radius)."""
-    mid = 0.5 * (lo + hi)
-    rad = np.maximum(rounding.sub_up(hi, mid), rounding.sub_up(mid, lo))
-    c = x[0] + mid
-    return c, x[1], rounding.sum_up(x[2], rad, rounding.single_op_error(np.abs(c), 1))
-
-
-def _widened(lo: np.ndarray, hi: np.ndarray, fraction: float) -> tuple[np.ndarray, np.ndarray]:
-    slack = fraction * (hi - lo) + 1e-9 * (1.0 + np.abs(lo) + np.abs(hi))
-    return lo - slack, hi + slack
-
-
-def _a_priori(ev: _Evaluator, x: Forms, u: Forms, h: float, tries: int, trend=None):
-    """(f(x0), P, f(P), ok (B,)): P = x0 + [0, h] F with f(P) inside F proven where ok.
-
-    The first F is f(x0)'s box extended by h x'' (`trend`: the box of x'' over the last step,
-    (n, B) pairs, or None) and widened by 10%; a failing row is retried around f(P)'s hull.
-    A tight F keeps P, and through it the second-order term, narrow. Measured on the held
-    fallbacks (benchmark states): without the trend 2.3 evaluations of f per step, with it
-    1.7, for step-10 boxes 0-4% wider in position and yaw (widening by 25% instead: 1.6, but
-    yaw 12% wider; starting from the last step's whole box: yaw rate 5x wider).
-    """
-    f0 = ev.plain.stacked(*_cat(x, u))
-    f_lo, f_hi = _bounds(*f0)
-    if trend is not None:  # f changes by about h x'' over the step (the last step's x'')
-        f_lo = f_lo + np.minimum(0.0, h * trend[0])
-        f_hi = f_hi + np.maximum(0.0, h * trend[1])
-    f_lo, f_hi = _widened(f_lo, f_hi, 0.1)
-    ok = np.zeros(x[0].shape[1], dtype=bool)
-    for _ in range(tries):
-        step_lo = np.minimum(0.0, rounding.mul_down(h, f_lo))
-        step_hi = np.maximum(0.0, rounding.mul_up(h, f_hi))
-        P = _plus_interval(x, step_lo, step_hi)
-        fP = ev.plain.stacked(*_cat(P, u))
-        lo, hi = _bounds(*fP)
-        inside = np.all((lo >= f_lo) & (hi <= f_hi), axis=0)
-        finite = np.all(np.isfinite(lo) & np.isfinite(hi), axis=0)
-        ok = inside & finite
-        if np.all(inside | ~finite):
-            break
-        # widen the failing rows around the new image and try again
-        grow = ~inside[None, :]
-        new_lo, new_hi = _widened(np.minimum(lo, f_lo), np.maximum(hi, f_hi), RETRY_WIDEN)
-        f_lo = np.where(grow, new_lo, f_lo)
-        f_hi = np.where(grow, new_hi, f_hi)
-    # rows not `ok`: the last P, f(P) belong to an F that failed (the caller drops them)
-    return f0, P, fP, ok
-
-
-def _step(ev: _Evaluator, c, g, r, u: list[Affine], h: float, tries: int, trend=None):
-    """One integration step of length h: (end c, g, r), whole-step box (lo, hi), ok (B,).
-    State layout (B, n) / (B, n, W) / (B, n); u: the m control forms."""
+def _step(ev: Evaluator, c, g, r, u: list[Affine], h: float, tries: int, trend=None, order=3,
+          keep=10, widen=FIRST_WIDEN):  # fmt: skip
+    """One integration step of length h on (B, n) / (B, n, W) / (B, n) states: (end c, g,
+    r), whole-step box (lo, hi) (B, n), ok (B,), trend."""
     n_gen = max([g.shape[-1]] + [f.g.shape[-1] for f in u])
     x = (c.T, _pad(g, n_gen).transpose(1, 0, 2), r.T)
-    uf = (
-        np.stack([f.c for f in u]),
-        np.stack([_pad(f.g, n_gen) for f in u]),
-        np.stack([f.r for f in u]),
-    )
-    f0, P, fP, ok = _a_priori(ev, x, uf, h, tries, trend)
-    second = ev.dual.stacked(*_cat(P, fP, uf))
-    trend = _bounds(*second)
-    # any rounding of h^2/2 is covered: _scaled bounds the product's error, and the factor
-    # itself (computed once) only needs to be >= the exact h^2/2 -> round it up
-    a = _scaled(f0, h)
-    b = _scaled(second, float(rounding.up(0.5 * h * h)))
-    end = _added(_added(x, a), b)
-    # x(t) = x0 + tau a + tau^2 b, tau in [0, 1]: box(x0) + hull(0, box(a) + [0, 1] box(b))
-    a_lo, a_hi = _bounds(*a)
-    b_lo, b_hi = _bounds(*b)
-    move_lo = np.minimum(0.0, rounding.add_down(a_lo, np.minimum(0.0, b_lo)))
-    move_hi = np.maximum(0.0, rounding.add_up(a_hi, np.maximum(0.0, b_hi)))
-    x_lo, x_hi = _bounds(*x)
-    p_lo, p_hi = _bounds(*P)
-    box_lo = np.maximum(rounding.add_down(x_lo, move_lo), p_lo)
-    box_hi = np.minimum(rounding.add_up(x_hi, move_hi), p_hi)
+    u_g = np.zeros((len(u), c.shape[0], n_gen))  # each control's generators, zero-padded
+    for j, f in enumerate(u):
+        if f.g.shape[-1]:
+            u_g[j, :, : f.g.shape[-1]] = f.g
+    uf = (np.stack([f.c for f in u]), u_g, np.stack([f.r for f in u]))
+    end, box_lo, box_hi, ok, trend = integrate_step(ev, x, uf, h, tries, trend, order, keep, widen)
     end_state = (end[0].T.copy(), end[1].transpose(1, 0, 2).copy(), end[2].T.copy())
     return end_state, box_lo.T, box_hi.T, ok, trend
 
 
-def _rows_of(forms: list[Affine], rows: np.ndarray) -> list[Affine]:
-    return [Affine(f.c[rows], f.g[rows], f.r[rows]) for f in forms]
-
-
-def _step_or_halve(ev: _Evaluator, state, u: list[Affine], h: float, settings, trend, halvings):
-    """One step of length h, compacted; rows whose enclosure was not validated are redone
-    (from the same start) as two steps of h / 2, up to `halvings` times (h / 2^j stays exact).
+def _step_or_halve(ev: Evaluator, state, u: list[Affine], h: float, settings, trend, halvings,
+                   widen=FIRST_WIDEN):  # fmt: skip
+    """One step of length h (remainders appended as generators); rows whose enclosure was
+    not validated are redone (from the same start) as two steps of h / 2, up to `halvings`
+    times (h / 2^j stays exact).
     Returns (c, g, r), the box over the step, ok (B,), trend."""
     c, g, r = state
-    end, box_lo, box_hi, ok, trend = _step(ev, c, g, r, u, h, settings.validation_tries, trend)
-    end = _compact_and_symbolize(*end, settings.max_generators)
+    end, box_lo, box_hi, ok, trend = _step(
+        ev,
+        c,
+        g,
+        r,
+        u,
+        h,
+        settings.validation_tries,
+        trend,
+        settings.order,
+        settings.remainder_generators,
+        widen,
+    )
+    # no compaction inside a period: the controls' generators are the state's columns at the
+    # period start, and compacting reorders columns; remainders become appended columns
+    end = _compact_and_symbolize(*end, _NO_COMPACTION)
     if halvings == 0 or np.all(ok):
         return end, box_lo, box_hi, ok, trend
     redo = np.nonzero(~ok)[0]
     part = (c[redo], g[redo], r[redo])
     part_u = _rows_of(u, redo)
     part_trend = (trend[0][:, redo], trend[1][:, redo])
-    part_lo, part_hi = (
-        np.full((redo.size, c.shape[1]), np.inf),
-        np.full((redo.size, c.shape[1]), -np.inf),
-    )
+    part_lo = np.full((redo.size, c.shape[1]), np.inf)
+    part_hi = np.full((redo.size, c.shape[1]), -np.inf)
     part_ok = np.ones(redo.size, dtype=bool)
     for _ in range(2):
         part, lo, hi, sub_ok, part_trend = _step_or_halve(
-            ev, part, part_u, 0.5 * h, settings, part_trend, halvings - 1
+            ev,
+            part,
+            part_u,
+            0.5 * h,
+            settings,
+            part_trend,
+            halvings - 1,
+            widen if np.ndim(widen) == 0 else widen[redo],
         )
         part_lo, part_hi = np.minimum(part_lo, lo), np.maximum(part_hi, hi)
         part_ok &= sub_ok
@@ -298,72 +226,65 @@ def _step_or_halve(ev: _Evaluator, state, u: list[Affine], h: float, settings, t
     return (end_c, end_g, end_r), box_lo, box_hi, ok, trend
 
 
-# ---------------------------------------------------------------------- the network
+# ---------------------------------------------------------------------- the controls
 
 
-def _network_controls(network, c, g, r, noise, settings: FastReachSettings):
-    """Controls (4 Affines) from the network on the state forms plus noise generators."""
-    from shield.reach.basis import MonomialBasis
-    from shield.reach.interval_propagation import interval_bounds
-    from shield.reach.nn_reach import NetworkReachSettings, propagate_network
-    from shield.reach.taylor_model import TaylorModel
-
-    batch, n, n_gen = g.shape
-    blocks = [c[..., None], np.zeros((batch, n, 1)), g]
-    if noise is not None:
-        noise_block = np.zeros((batch, n, n))
-        noise_block[:, np.arange(n), np.arange(n)] = noise
-        blocks.append(noise_block)
-    data = np.concatenate(blocks, axis=2)
-    blocks_width = data.shape[-1] - 2  # the state's generators and the noise generators
-    basis = MonomialBasis.get(1, 1)  # a dummy variable: every generator is a symbol
-    tm = TaylorModel._unsafe(data, 2, -r, r.copy(), basis, 1)
-    out = propagate_network(
-        network,
-        tm,
-        NetworkReachSettings(taylor_order=1, bernstein_order=1, mode=settings.mode,
-                             symbolic=settings.symbolic),
-    )  # fmt: skip
-    data = out.data
-    mid = 0.5 * (out.rem_lo + out.rem_hi)
-    rad = np.maximum(rounding.sub_up(out.rem_hi, mid), rounding.sub_up(mid, out.rem_lo))
-    centre = data[..., 0] + mid
-    rad = rounding.sum_up(
-        rad, np.abs(data[..., 1]), rounding.single_op_error(np.abs(centre), 1)
-    )  # the dummy variable's coefficient (zero in practice) joins the remainder
-    # the neuron symbols (columns past the inputs') appear in the controls only: keep the
-    # `control_symbols` most important per row (Girard's score over the outputs), fold the
-    # rest into the remainders (as _compact_and_symbolize does for the state)
-    own = data[..., 2 + blocks_width :]
-    if own.shape[-1] > settings.control_symbols:
-        magnitude = np.abs(own)
-        score = magnitude.sum(axis=1) - magnitude.max(axis=1)
-        order = np.argsort(-score, axis=1, kind="stable")
-        own = np.take_along_axis(own, order[:, None, :], axis=2)
-        rad = rounding.add_up(rad, rounding.abs_sum_up(own[..., settings.control_symbols :]))
-        own = own[..., : settings.control_symbols]
-    linear = np.concatenate([data[..., 2 : 2 + blocks_width], own], axis=-1)
-    forms = [Affine(centre[:, j], linear[:, j], rad[:, j]) for j in range(data.shape[1])]
-    # the plain interval bound of the network can be tighter (a saturated tanh output):
-    # per component keep whichever enclosure is narrower (both contain the true command)
-    x_lo, x_hi = _bounds(c, g, r)
-    if noise is not None:
-        x_lo, x_hi = rounding.add_down(x_lo, -noise), rounding.add_up(x_hi, noise)
-    i_lo, i_hi = interval_bounds(network, x_lo, x_hi)
-    result = []
-    for j, form in enumerate(forms):
-        f_lo, f_hi = form.bounds()
-        use_interval = (i_hi[:, j] - i_lo[:, j]) < (f_hi - f_lo)
-        if np.any(use_interval):
-            interval = _add_interval(Affine.constant(np.zeros_like(f_lo), form.g.shape[-1]),
-                                     i_lo[:, j], i_hi[:, j])  # fmt: skip
-            form = Affine(
-                np.where(use_interval, interval.c, form.c),
-                np.where(use_interval[:, None], 0.0, form.g),
-                np.where(use_interval, interval.r, form.r),
+def _controls(step, rows, state, held, later, network, use_network, feedback, noise, settings):
+    """The m control forms of the live rows at `step` (all rows share one generator width)."""
+    held_now = _rows_of(held if step == 1 else later, rows)
+    if step == 1:
+        return held_now
+    c, g, r = state
+    parts: list[tuple[np.ndarray, list[Affine]]] = []
+    networked = use_network[rows]
+    if np.any(networked):
+        parts.append((networked, network_controls(
+            network, c[networked], g[networked], r[networked], noise, settings)))  # fmt: skip
+    if feedback is not None:
+        fed = feedback[2][rows] & ~networked
+        if np.any(fed):
+            k_rows = rows[fed]
+            law = feedback_controls(
+                feedback[0][k_rows], feedback[1][k_rows], c[fed], g[fed], r[fed], noise
             )
-        result.append(form)
-    return result
+            parts.append((fed, law))
+    if not parts:
+        return held_now
+    width = max(f.g.shape[-1] for _, forms in parts for f in forms)
+    controls = []
+    for j, k in enumerate(held_now):
+        cc, rr = k.c.copy(), k.r.copy()
+        gg = np.zeros((rows.size, width))
+        for mask, forms in parts:
+            cc[mask], gg[mask], rr[mask] = forms[j].c, _pad(forms[j].g, width), forms[j].r
+        controls.append(Affine(cc, gg, rr))
+    return controls
+
+
+def _checked_feedback(feedback, batch: int, m: int, n: int, use_network: np.ndarray):
+    """(gain, offset, active (B,)) from the caller's (gain (B, m, n), offset (B, m))."""
+    if feedback is None:
+        return None
+    gain = np.asarray(feedback[0], dtype=float)
+    offset = np.asarray(feedback[1], dtype=float)
+    if gain.shape != (batch, m, n) or offset.shape != (batch, m):
+        raise ValueError(
+            f"feedback: gain must be ({batch}, {m}, {n}) and offset ({batch}, {m}); got "
+            f"{gain.shape} and {offset.shape}"
+        )
+    if not (np.all(np.isfinite(gain)) and np.all(np.isfinite(offset))):
+        raise ValueError("feedback: gain and offset must be finite")
+    active = np.any(gain != 0.0, axis=(1, 2)) & ~use_network
+    return gain, offset, active
+
+
+def _checked_row_steps(row_steps, batch: int, steps: int) -> np.ndarray:
+    if row_steps is None:
+        return np.full(batch, steps, dtype=int)
+    row_steps = np.asarray(row_steps)
+    if row_steps.shape != (batch,) or np.any(row_steps < 1) or np.any(row_steps > steps):
+        raise ValueError(f"row_steps must be ({batch},) integers in 1..{steps}, got {row_steps}")
+    return row_steps.astype(int)
 
 
 # ---------------------------------------------------------------------- the batch
@@ -382,70 +303,72 @@ def fast_reach(
     safe_codes: Callable[[np.ndarray, np.ndarray], np.ndarray],
     settings: FastReachSettings | None = None,
     later_control: np.ndarray | None = None,
+    feedback: tuple[np.ndarray, np.ndarray] | None = None,
+    row_steps: np.ndarray | None = None,
 ) -> FastReachResult:
     """Verify rows of initial boxes lo, hi (B, n).
 
     first_control (B, m): every row's command for step 1. use_network (B,) bool: steps 2..N
-    from the network (True) or a held command (False): later_control (B, m) when given
-    (a backup plan after the first command), else first_control. noise: (n,) observation error
-    half-widths for the network's inputs, or None. safe_codes(lo (B, n), hi (B, n)) -> (B,)
-    int codes, 0 = safe (e.g. CageCollisionCheck.check_batch). Stops when every row is
-    unproven.
+    from the network (True); otherwise the affine feedback (when given and the row's gain is
+    not all zero) or a held command: later_control (B, m) when given (a backup plan after the
+    first command), else first_control. feedback: (gain (B, m, n), offset (B, m)), u =
+    sat(gain @ (x + e) + offset). noise: (n,) observation error half-widths e for the
+    network's and the feedback's inputs, or None. safe_codes(lo (K, n), hi (K, n)) -> (K,)
+    int codes: 0 safe, > 0 not proven, < 0 goal reached (the row is finished and verified).
+    row_steps (B,) ints in 1..steps: each row's own horizon (default steps). Stops when
+    every row has stopped.
     """
     settings = settings or FastReachSettings()
     lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
     batch, n = lo.shape
     first_control = np.asarray(first_control, dtype=float)
     use_network = np.asarray(use_network, dtype=bool)
-    held = [Affine.constant(first_control[:, j], 0) for j in range(first_control.shape[1])]
-    later = held
-    if later_control is not None:
-        later_control = np.asarray(later_control, dtype=float)
-        later = [Affine.constant(later_control[:, j], 0) for j in range(later_control.shape[1])]
+    fed = _checked_feedback(feedback, batch, first_control.shape[1], n, use_network)
+    horizon = _checked_row_steps(row_steps, batch, steps)
+    held = _held(first_control)
+    later = held if later_control is None else _held(np.asarray(later_control, dtype=float))
     c, g, r = _from_box(lo, hi)
     h = period / settings.substeps
     reasons: list[str] = [""] * batch
-    alive = np.ones(batch, dtype=bool)
+    verified = np.zeros(batch, dtype=bool)
+    goal = np.zeros(batch, dtype=bool)
     done = np.zeros(batch, dtype=int)
     period_lo, period_hi = [], []
-    rows = np.arange(batch)  # the rows still in the computation (alive ones)
-    evaluator = _Evaluator(dynamics)
-    trend = None  # per row, the box of x'' over the last step (see _a_priori)
-    for step in range(1, steps + 1):
-        held_now = [Affine(k.c[rows], k.g[rows], k.r[rows]) for k in (held if step == 1 else later)]
-        networked = use_network[rows]
-        if step == 1 or not np.any(networked):
-            controls = held_now
-        else:
-            # the network only on the rows that use it; the others keep their held command
-            net = _network_controls(
-                network, c[networked], g[networked], r[networked], noise, settings
-            )
-            controls = []
-            for v, k in zip(net, held_now, strict=True):
-                cc, rr = k.c.copy(), k.r.copy()
-                gg = np.zeros((rows.size, v.g.shape[-1]))
-                cc[networked], gg[networked], rr[networked] = v.c, v.g, v.r
-                controls.append(Affine(cc, gg, rr))
+    rows = np.arange(batch)  # the rows still in the computation
+    evaluator = Evaluator(dynamics)
+    trend = None  # per row, the box of x'' over the last step (see fast_step._a_priori)
+    for step in range(1, int(horizon.max()) + 1):
+        controls = _controls(step, rows, (c, g, r), held, later, network, use_network, fed,
+                             noise, settings)  # fmt: skip
+        state_dependent = use_network[rows] if fed is None else use_network[rows] | fed[2][rows]
+        widen = np.where(state_dependent & (step == 2), FEEDBACK_WIDEN, FIRST_WIDEN)
         step_lo = np.full((rows.size, n), np.inf)
         step_hi = np.full((rows.size, n), -np.inf)
         ok_all = np.ones(rows.size, dtype=bool)
         with np.errstate(all="ignore"):  # a row that overflows is unproven, not an error
             for _ in range(settings.substeps):
                 (c, g, r), b_lo, b_hi, ok, trend = _step_or_halve(
-                    evaluator, (c, g, r), controls, h, settings, trend, settings.max_halvings
+                    evaluator,
+                    (c, g, r),
+                    controls,
+                    h,
+                    settings,
+                    trend,
+                    settings.max_halvings,
+                    widen,
                 )
                 step_lo, step_hi = np.minimum(step_lo, b_lo), np.maximum(step_hi, b_hi)
                 ok_all &= ok
+            c, g, r = _compact_and_symbolize(c, g, r, settings.max_generators)
         finite = np.all(np.isfinite(step_lo) & np.isfinite(step_hi), axis=1)
         checkable = ok_all & finite
         codes = np.ones(rows.size, dtype=int)
         if np.any(checkable):
-            codes[checkable] = safe_codes(step_lo[checkable], step_hi[checkable])
+            codes[checkable] = np.asarray(safe_codes(step_lo[checkable], step_hi[checkable]))
         for i, b in enumerate(rows):
             if not checkable[i]:
                 reasons[b] = f"enclosure not validated at step {step}"
-            elif codes[i] != 0:
+            elif codes[i] > 0:
                 reasons[b] = f"cage clearance not proven at step {step}"
         done[rows] = step
         full_lo, full_hi = np.full((batch, n), -np.inf), np.full((batch, n), np.inf)
@@ -454,18 +377,22 @@ def fast_reach(
         full_hi[rows] = np.where(checkable[:, None], step_hi, np.inf)
         period_lo.append(full_lo)
         period_hi.append(full_hi)
-        keep = checkable & (codes == 0)
-        alive[rows[~keep]] = False
+        reached = checkable & (codes < 0)
+        finished = checkable & (codes == 0) & (horizon[rows] == step)
+        goal[rows[reached]] = True
+        verified[rows[reached | finished]] = True
+        keep = checkable & (codes == 0) & ~finished
         if not np.any(keep):
             break
-        if not np.all(keep):  # drop the unproven rows: they cost work and prove nothing
+        if not np.all(keep):  # drop the stopped rows: they cost work and prove nothing more
             rows = rows[keep]
             c, g, r = c[keep], g[keep], r[keep]
             trend = (trend[0][:, keep], trend[1][:, keep])
     return FastReachResult(
-        verified=alive.copy(),
+        verified=verified,
         reasons=tuple(reasons),
         steps_done=done,
         period_lower=np.stack(period_lo, axis=1),
         period_upper=np.stack(period_hi, axis=1),
+        goal_reached=goal,
     )

@@ -15,15 +15,40 @@ __all__ = ["FallbackCandidate", "ShieldSettings", "load_shield_settings"]
 
 @dataclass(frozen=True)
 class FallbackCandidate:
-    """A command the shield may send instead of a vetoed proposal (held over the horizon)."""
+    """What the shield may send instead of a vetoed proposal.
+
+    kind "held": `command` held over the plan. kind "feedback": the state-feedback law
+    u = clip(gain @ x_hat + offset, -1, 1) (gain (4, 8), offset (4,); shield.runtime.feedback),
+    its command computed from the estimate mean, verified with the law acting at steps 2..N on
+    the reach set plus an observation error inside `observation_noise` (8 half-widths); for a
+    feedback fallback `command` is unused (zeros).
+    """
 
     name: str
-    command: tuple[float, float, float, float]
+    command: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    kind: str = "held"
+    gain: tuple[tuple[float, ...], ...] = ()
+    offset: tuple[float, ...] = ()
+    observation_noise: tuple[float, ...] = ()
+
+    def command_for(self, observed: np.ndarray) -> np.ndarray:
+        """The command this fallback sends when the state is observed as `observed` (8,)."""
+        if self.kind == "held":
+            return np.asarray(self.command, dtype=float)
+        from shield.runtime.feedback import feedback_command
+
+        return feedback_command(np.asarray(self.gain), np.asarray(self.offset), observed)
 
 
 @dataclass(frozen=True)
 class ShieldSettings:
-    """See configs/shield.toml for the meaning and units of each field."""
+    """See configs/shield.toml for the meaning and units of each field.
+
+    plan_steps (>= horizon_steps): steps fallback rows and backup plans are verified for;
+    engaged_steps: periods after a veto during which only a proof of the policy itself
+    (not a backup plan) hands control back to it. require_held_plan: commit (approve, or
+    send a fallback) only when a held-command plan starting with that command is proven.
+    """
 
     control_period_s: float = 0.1
     horizon_steps: int = 10
@@ -37,6 +62,9 @@ class ShieldSettings:
     engine: str = "affine"
     max_generators: int = 24
     split_dims: tuple[int, ...] = ()
+    plan_steps: int = 10
+    engaged_steps: int = 0
+    require_held_plan: bool = False
     observation_noise: tuple[float, ...] = (0.03,) * N_STATES
     age_margin: tuple[float, ...] = (0.3, 0.3, 0.3, 0.3, 0.5, 0.5, 0.5, 1.5)
     fallbacks: tuple[FallbackCandidate, ...] = (FallbackCandidate("neutral", (0.0, 0.0, 0.0, 0.0)),)
@@ -61,27 +89,61 @@ def _split_dims(cfg: ConfigReader) -> tuple[int, ...]:
     return tuple(raw)
 
 
+def _flag(cfg: ConfigReader, key: str) -> bool:
+    value = cfg.raw(key)
+    if not isinstance(value, bool):
+        raise cfg.error(key, f"must be true or false, got {value!r}")
+    return value
+
+
+def _fallback(cfg: ConfigReader, i: int, entry: object) -> FallbackCandidate:
+    """One [[fallback]] table, validated (errors name fallback[i].key and the range)."""
+    key = f"fallback[{i}]"
+    if not isinstance(entry, dict) or not isinstance(entry.get("name"), str):
+        raise cfg.error(f"{key}.name", "each fallback needs a name (string)")
+    sub = ConfigReader(cfg.path, {key: entry})
+    kind = entry.get("kind", "held")
+    if kind not in ("held", "feedback"):
+        raise cfg.error(f"{key}.kind", f"{kind!r} is not one of ('held', 'feedback')")
+    if kind == "held":
+        command = sub.numbers(f"{key}.command", N_COMMANDS, lo=-1.0, hi=1.0)
+        return FallbackCandidate(entry["name"], command)  # type: ignore[arg-type]
+    rows = entry.get("gain")
+    if not isinstance(rows, list) or len(rows) != N_COMMANDS:
+        raise cfg.error(
+            f"{key}.gain", f"must be {N_COMMANDS} rows (surge, sway, heave, yaw) of "
+            f"{N_STATES} numbers (per x y z psi u v w r), got {rows!r}"
+        )  # fmt: skip
+    gain = tuple(
+        ConfigReader(cfg.path, {key: {"gain": {str(j): row}}}).numbers(
+            f"{key}.gain.{j}", N_STATES, lo=-100.0, hi=100.0
+        )
+        for j, row in enumerate(rows)
+    )
+    offset = sub.numbers(f"{key}.offset", N_COMMANDS, lo=-10.0, hi=10.0)
+    noise = sub.numbers(f"{key}.observation_noise", N_STATES, lo=0.0, hi=10.0)
+    return FallbackCandidate(
+        entry["name"], kind="feedback", gain=gain, offset=offset, observation_noise=noise
+    )
+
+
 def load_shield_settings(path: str | Path | None = None) -> ShieldSettings:
     """Read and validate configs/shield.toml (or `path`); errors name file, key and range."""
     cfg = ConfigReader.open(path or repo_config_path("shield.toml"))
-    fallbacks = []
     raw_fallbacks = cfg.raw("fallback")
     if not isinstance(raw_fallbacks, list) or not raw_fallbacks:
         raise cfg.error("fallback", "must be a non-empty list of [[fallback]] tables")
-    for i, entry in enumerate(raw_fallbacks):
-        key = f"fallback[{i}]"
-        if not isinstance(entry, dict) or not isinstance(entry.get("name"), str):
-            raise cfg.error(f"{key}.name", "each fallback needs a name (string)")
-        command = ConfigReader(cfg.path, {"c": entry.get("command")}).numbers(
-            "c", N_COMMANDS, lo=-1.0, hi=1.0
-        )
-        fallbacks.append(FallbackCandidate(entry["name"], command))  # type: ignore[arg-type]
+    fallbacks = tuple(_fallback(cfg, i, entry) for i, entry in enumerate(raw_fallbacks))
+    names = [f.name for f in fallbacks]
+    if len(set(names)) != len(names):
+        raise cfg.error("fallback", f"fallback names must be unique, got {names}")
+    horizon = cfg.integer("timing.horizon_steps", 1, 200)
     substeps = cfg.integer("verification.substeps", 1, 64)
     if substeps & (substeps - 1):
         raise cfg.error("verification.substeps", f"{substeps} is not a power of two (1, 2, 4, ..)")
     return ShieldSettings(
         control_period_s=cfg.number("timing.control_period_s", 0.0, 10.0, lo_open=True),
-        horizon_steps=cfg.integer("timing.horizon_steps", 1, 200),
+        horizon_steps=horizon,
         max_estimate_age_s=cfg.number("timing.max_estimate_age_s", 0.0, 10.0, lo_open=True),
         max_proposal_age_s=cfg.number("timing.max_proposal_age_s", 0.0, 10.0, lo_open=True),
         deadline_ms=cfg.number("timing.deadline_ms", 0.0, 10_000.0, lo_open=True),
@@ -92,7 +154,10 @@ def load_shield_settings(path: str | Path | None = None) -> ShieldSettings:
         engine=cfg.choice("verification.engine", ("affine", "taylor")),
         max_generators=cfg.integer("verification.max_generators", 1, 256),
         split_dims=_split_dims(cfg),
+        plan_steps=cfg.integer("verification.plan_steps", horizon, 400),
+        engaged_steps=cfg.integer("verification.engaged_steps", 0, 10_000),
+        require_held_plan=_flag(cfg, "verification.require_held_plan"),
         observation_noise=cfg.numbers("verification.observation_noise", N_STATES, 0.0, 10.0),
         age_margin=cfg.numbers("verification.age_margin", N_STATES, 0.0, 100.0),
-        fallbacks=tuple(fallbacks),
+        fallbacks=fallbacks,
     )

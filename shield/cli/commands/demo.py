@@ -4,6 +4,12 @@ Starts the SITL stub, the synthetic camera and every node as separate processes 
 on loopback, flies K missions from initial states drawn from the operational profile (the
 same states for both runs), and prints a table (or `--json`); writes the MCAP logs and a
 report with plots under --out.
+
+`--vehicle CONNECTION` (hardware in the loop, docs/hil.md): no stub is started; the driver
+connects to CONNECTION (a real ArduSub SITL, a bench autopilot) and the synthetic camera
+renders from the vehicle's reported pose in a virtual cage that each mission places so that
+the vehicle's current pose is the drawn initial pose (shield/demo/hil.py). The results are
+marked HIL (table line, `"mode": "hil"` in --json, the report's title).
 """
 
 from __future__ import annotations
@@ -28,7 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--vehicle",
         default=None,
-        help="MAVLink connection of a real vehicle or ArduSub SITL instead of the stub",
+        help="MAVLink connection of a real vehicle or ArduSub SITL instead of the stub "
+        "(tcp:HOST:PORT, udpin:HOST:PORT, udpout:HOST:PORT, /dev/ttyACM0[:BAUD]); "
+        "hardware in the loop, see docs/hil.md",
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -45,14 +53,20 @@ def run(args: argparse.Namespace) -> int:
         print(f"--mission-timeout must be in 1..600 s, got {args.mission_timeout}", file=sys.stderr)
         return 2
     if args.vehicle is not None:
-        # The synthetic camera renders from the stub's ground truth; rendering from a real
-        # vehicle's reported pose (LOCAL_POSITION_NED) is not written yet.
-        print(
-            "--vehicle: the hardware-in-the-loop set-up (camera driven by the vehicle's "
-            "reported pose) is not implemented yet; run without --vehicle to use the stub",
-            file=sys.stderr,
-        )
-        return 2
+        from drivers.mavlink_transport import TransportError, parse_endpoint
+
+        try:
+            endpoint = parse_endpoint(args.vehicle)
+        except TransportError as err:
+            print(f"--vehicle: {err}", file=sys.stderr)
+            return 2
+        if endpoint.scheme == "tcpin":
+            print(
+                f"--vehicle {args.vehicle!r}: tcpin listens like a vehicle does; "
+                "connect to the vehicle with tcp:HOST:PORT",
+                file=sys.stderr,
+            )
+            return 2
     if args.no_shield and args.shield_only:
         print("--no-shield and --shield-only exclude each other", file=sys.stderr)
         return 2

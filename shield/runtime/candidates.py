@@ -1,0 +1,225 @@
+"""The shield's candidate rows and their verification in fast_reach batches.
+
+Each decision verifies, from the (aged) estimate box: the proposal then the policy (N steps);
+per fallback the proposal then that fallback (a backup plan) and the fallback from step 1;
+per feedback fallback also its first command held ("<name>/held"). Fallback rows are verified
+for up to plan_steps steps; a row's Check reports how many steps were proven (plans.py).
+Functions take the Shield (settings, plant, network, collision hook, fast_settings).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from shield.runtime.plans import NO_BOXES, Check
+from shield.runtime.settings import FallbackCandidate
+
+NOISE_SLACK = 1e-6  # relative: feedback rows are verified for noise * (1 + NOISE_SLACK)
+
+__all__ = ["Row", "split_box", "candidate_rows", "row_groups", "verify_group", "verify_rows",
+           "check_candidates"]  # fmt: skip
+
+
+def split_box(
+    lo: np.ndarray, hi: np.ndarray, dims: tuple[int, ...]
+) -> tuple[np.ndarray, np.ndarray]:
+    """The box (n,) bisected along each of `dims`: (2^len(dims), n) pieces covering it."""
+    piece_lo, piece_hi = np.asarray(lo, float)[None], np.asarray(hi, float)[None]
+    for d in dims:
+        mid = 0.5 * (piece_lo[:, d] + piece_hi[:, d])
+        lower_hi, upper_lo = piece_hi.copy(), piece_lo.copy()
+        lower_hi[:, d], upper_lo[:, d] = mid, mid  # the halves share `mid`: nothing is lost
+        piece_lo = np.concatenate([piece_lo, upper_lo])
+        piece_hi = np.concatenate([lower_hi, piece_hi])
+    return piece_lo, piece_hi
+
+
+@dataclass(frozen=True)
+class Row:
+    """One verification row: `first` at step 1, then `later` held (None: the group's law).
+
+    role: "policy" (the proposal, then the policy), "backup" (the proposal, then a fallback)
+    or "own" (a fallback from step 1); fallback: the candidate it belongs to (None: policy);
+    steps: how many steps this row is verified for.
+    """
+
+    name: str
+    role: str
+    fallback: FallbackCandidate | None
+    first: np.ndarray
+    later: np.ndarray | None
+    steps: int
+
+
+def candidate_rows(shield, proposal: np.ndarray | None, mean: np.ndarray) -> list[Row]:
+    """The rows of one decision: the proposal then the policy (N steps); per held
+    fallback the proposal then it held (backup) and it held from step 1; per feedback
+    fallback the proposal then its law (backup), its command for `mean` then its law,
+    and that command held ("<name>/held"). Fallback rows are verified for plan_steps."""
+    horizon, plan = shield.settings.horizon_steps, shield.settings.plan_steps
+    rows: list[Row] = []
+    if proposal is not None:
+        rows.append(Row("policy", "policy", None, proposal, None, horizon))
+    for f in shield.settings.fallbacks:
+        first = f.command_for(mean)
+        if f.kind == "held":
+            if proposal is not None:
+                rows.append(Row(f.name, "backup", f, proposal, first, plan))
+            rows.append(Row(f.name, "own", f, first, first, plan))
+            continue
+        if proposal is not None:
+            rows.append(Row(f.name, "backup", f, proposal, None, plan))
+        rows.append(Row(f.name, "own", f, first, None, plan))
+        rows.append(Row(f"{f.name}/held", "own", f, first, first, plan))
+    return rows
+
+
+def row_groups(shield, rows: list[Row]) -> list:
+    """[(network, noise, feedback or None, rows)]: the batches that verify `rows`.
+
+    With fast_reach's affine `feedback` rows: ONE batch, the observation error bound the
+    elementwise max of observation_noise and every feedback fallback's (sound for each
+    law, conservative for the policy). Without: the policy's batch, plus one batch per
+    feedback fallback with its law as an exact ReLU network and its own noise.
+    """
+    import inspect
+
+    from shield.runtime.fast_reach import fast_reach
+    from shield.runtime.feedback import feedback_network
+
+    feedback_rows = [r for r in rows if r.later is None and r.fallback is not None]
+    if "feedback" in inspect.signature(fast_reach).parameters:
+        noise = shield.settings.noise_array
+        for r in feedback_rows:
+            noise = np.maximum(noise, np.asarray(r.fallback.observation_noise))  # type: ignore[union-attr]
+        gain = np.zeros((len(rows), 4, 8))
+        offset = np.zeros((len(rows), 4))
+        for k, r in enumerate(rows):
+            if r.later is None and r.fallback is not None:
+                gain[k], offset[k] = r.fallback.gain, r.fallback.offset
+        # verified with a hair more than the configured bound, so that an estimate exactly at
+        # it (its interval's rounding included) still lets a committed law go on
+        return [(shield.network, noise * (1.0 + NOISE_SLACK), (gain, offset), rows)]
+    groups = [(shield.network, shield.settings.noise_array, None,
+               [r for r in rows if r not in feedback_rows])]  # fmt: skip
+    for f in shield.settings.fallbacks:
+        own = [r for r in feedback_rows if r.fallback is f]
+        if own:
+            law = shield._feedback_networks.get(f.name)
+            if law is None:
+                law = feedback_network(np.asarray(f.gain), np.asarray(f.offset))
+                shield._feedback_networks[f.name] = law
+            noise = np.asarray(f.observation_noise, dtype=float) * (1.0 + NOISE_SLACK)
+            groups.append((law, noise, None, own))
+    return groups
+
+
+def verify_group(shield, network, noise, feedback, rows: list[Row], lo, hi) -> list[Check]:
+    """Verify one group's rows from the box (bisected along split_dims) in ONE batch."""
+    import inspect
+
+    from shield.runtime.fast_reach import fast_reach
+
+    piece_lo, piece_hi = split_box(lo, hi, shield.settings.split_dims)
+    pieces = piece_lo.shape[0]
+    first = np.vstack([r.first for r in rows])
+    later = np.vstack([r.first if r.later is None else r.later for r in rows])
+    use_network = np.array([r.later is None and r.fallback is None for r in rows])
+    if feedback is None:  # a group of one law: the network is that law
+        use_network = np.array([r.later is None for r in rows])
+    target = np.array([r.steps for r in rows])
+    steps = int(target.max())
+    extra = {}
+    if "row_steps" in inspect.signature(fast_reach).parameters:
+        extra["row_steps"] = np.repeat(target, pieces)
+    if feedback is not None:
+        extra["feedback"] = (np.repeat(feedback[0], pieces, axis=0),
+                             np.repeat(feedback[1], pieces, axis=0))  # fmt: skip
+    try:
+        result = fast_reach(
+            shield.dynamics,
+            network,
+            np.tile(piece_lo, (len(rows), 1)),
+            np.tile(piece_hi, (len(rows), 1)),
+            np.repeat(first, pieces, axis=0),
+            np.repeat(use_network, pieces),
+            steps,
+            shield.settings.control_period_s,
+            noise,
+            shield.collision.hook.check_batch,
+            shield.fast_settings,
+            later_control=np.repeat(later, pieces, axis=0),
+            **extra,
+        )
+    except (ArithmeticError, ValueError) as err:  # a failed enclosure proves nothing
+        return [Check(False, f"verification failed: {err}", NO_BOXES, NO_BOXES)] * len(rows)
+    horizon = shield.settings.horizon_steps
+    checks = []
+    for k, row in enumerate(rows):
+        part = slice(k * pieces, (k + 1) * pieces)
+        if row.later is not None:
+            row_noise = None
+        elif row.fallback is None or feedback is not None:
+            row_noise = noise
+        else:
+            row_noise = np.asarray(row.fallback.observation_noise) * (1.0 + NOISE_SLACK)
+        done = result.steps_done[part]
+        # a row that stopped unproven at step s is proven for steps 1..s-1
+        proven_each = np.where(result.verified[part], done, done - 1)
+        proven = int(min(proven_each.min(), row.steps))
+        verified = proven >= horizon
+        failing = [r for r in result.reasons[part] if r]
+        reason = "verified" if verified else (failing[0] if failing else "not proven")
+        shown = horizon if verified else int(done.min())
+        box = (result.period_lower[part, :shown].min(axis=0),
+               result.period_upper[part, :shown].max(axis=0))  # fmt: skip
+        plan_lo = result.period_lower[part, :proven].min(axis=0)
+        plan_hi = result.period_upper[part, :proven].max(axis=0)
+        checks.append(Check(verified, reason, box[0], box[1], proven, plan_lo, plan_hi, row_noise))
+    return checks
+
+
+def verify_rows(
+    shield, lo: np.ndarray, hi: np.ndarray, proposal: np.ndarray | None, mean=None
+) -> list[tuple[Row, Check]]:
+    """Every candidate row of the decision (candidate_rows) with its check."""
+    mean = 0.5 * (np.asarray(lo) + np.asarray(hi)) if mean is None else np.asarray(mean)
+    proposal = None if proposal is None else np.asarray(proposal, dtype=float)
+    checked = []
+    for network, noise, feedback, rows in row_groups(
+        shield, candidate_rows(shield, proposal, mean)
+    ):
+        checks = verify_group(shield, network, noise, feedback, rows, lo, hi)
+        checked += list(zip(rows, checks, strict=True))
+    return checked
+
+
+def check_candidates(
+    shield, lo: np.ndarray, hi: np.ndarray, proposal: np.ndarray | None, mean=None
+) -> tuple[Check | None, list[tuple[str, np.ndarray, Check]], list]:
+    """Verify the proposal (if any), the proposal followed by each fallback (backup
+    plans), and every fallback from step 1: one fast_reach batch per group
+    (candidate_rows). mean: the estimate mean feedback fallbacks compute their command
+    from (default: the box centre).
+
+    Returns (the proposal's check or None, [(name, first command, check), ...] of the
+    fallbacks from step 1 in configuration order (a feedback fallback's law row, then
+    its held row), [(name, command, check), ...] of the backup plans). A check's boxes
+    are the hull of its pieces' whole-period boxes.
+    """
+    outcome, own, backups = None, {}, {}
+    for row, check in verify_rows(shield, lo, hi, proposal, mean):
+        if row.role == "policy":
+            outcome = check
+        elif row.role == "backup":
+            backups[row.name] = (row.name, row.later, check, row)
+        else:
+            own[row.name] = (row.name, row.first, check, row)
+    order = []
+    for f in shield.settings.fallbacks:
+        order += [f.name] if f.kind == "held" else [f.name, f"{f.name}/held"]
+    fallbacks = [own[name][:3] for name in order if name in own]
+    backup_list = [backups[f.name][:3] for f in shield.settings.fallbacks if f.name in backups]
+    return outcome, fallbacks, backup_list

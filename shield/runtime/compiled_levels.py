@@ -1,0 +1,256 @@
+"""One level of a traced right-hand side (compiled_rhs.py), fused into a few wide numpy ops.
+
+A level's k nodes (ordered by kind: products first, then sin/cos, signed squares, |.|,
+sign) read argument forms A (computed by one matrix product, `Combination`): rows 0..k-1
+the nodes' (left) arguments, rows k.. the products' right arguments. Every node's result is
+
+    value + s1 (L - cL) + s2 (R - cR) + [-extra - err, extra + err]
+
+(s2 = 0 but for products), so the wide work (generators: s1 gL + s2 gR, their magnitudes,
+the radius) is ONE pass over all nodes, and only the per-node scalars (value, s1, s2,
+extra) are computed per kind, on (k_kind, B) arrays. Centres and generators are exactly
+those of shield.reach.affine_form's multiply / sin_cos / signed_square / absolute / sign, and
+the remainders are the same bound terms; but where affine_form rounds each partial sum
+outward, here every remainder (and radius, magnitude) is ONE non-negative expression of
+upper bounds inflated once by rounding.inflate_nonneg for its own roundings (at most the
+stated number along any path), which costs one call instead of several and differs from the
+per-operation bound only at the 1e-15 relative level (tests/test_runtime_fast_levels.py):
+- product a b: value ca cb, s1 = cb, s2 = ca, extra (|La| + ra)(|Lb| + rb) bounded by
+  rho_a rho_b + ra |cb| + rb |ca|; coefficient error accumulated_error(|ca| rho_b +
+  |cb| rho_a + |c|, 2 terms);
+- linearised f(m) + f'(m) (x - m) + R (sin, cos, signed square, abs): extra =
+  |slope| r + rest + value_err + slope_err rho; coefficient error single_op_error(|value| +
+  sum |g|) (one rounded product per generator);
+- sign: value +-1 or 0 with radius 1, no generators, exact.
+
+Layout: node forms G (N, B, W + 1) (column 0 the centre, then the W generators) and RM
+(N, 2, B) (remainder r, then the magnitude mag >= |c| + sum |g| + r, which bounds the
+rounding of later combinations).
+"""
+
+from __future__ import annotations
+
+from functools import cache
+
+import numpy as np
+
+from shield.reach import rounding
+from shield.reach.affine_form import _libm_error
+
+KINDS = ("mul", "trig", "ss", "abs", "sign")
+
+
+class Combination:
+    """Rows of affine combinations sum_j coeff_ij node_j + const_i over the nodes in `used`
+    (dense over those), with the trace-time coefficient errors (see compiled_rhs._Lin)."""
+
+    def __init__(self, coeff: np.ndarray, error: np.ndarray, const, const_err) -> None:
+        used_mask = (coeff != 0) | (error != 0)
+        self.terms = int(max(1, used_mask.sum(axis=1).max(initial=0) + 1))
+        self.used = np.nonzero(used_mask.any(axis=0))[0]
+        contiguous = self.used.size and self.used[-1] - self.used[0] + 1 == self.used.size
+        # a contiguous run of nodes is read as a slice (a view: no gather)
+        self.take = slice(int(self.used[0]), int(self.used[-1]) + 1) if contiguous else self.used
+        self.coeff = np.ascontiguousarray(coeff[:, self.used])
+        self.abs_coeff = np.abs(self.coeff)
+        self.error = np.ascontiguousarray(error[:, self.used])
+        self.has_error = bool(np.any(self.error))
+        self.const = np.asarray(const, dtype=float)[:, None]
+        self.const_err = np.asarray(const_err, dtype=float)[:, None]
+        self.abs_const = np.abs(self.const)
+        self.has_const = bool(np.any(self.const != 0) or np.any(self.const_err != 0))
+
+    def apply(self, G: np.ndarray, RM: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(forms (K, B, W + 1), remainders (K, B)) of the rows from the nodes' G and RM."""
+        _, batch, width1 = G.shape
+        used = self.take
+        n_used, rows, terms = self.used.size, self.coeff.shape[0], self.terms
+        forms = (self.coeff @ G[used].reshape(n_used, batch * width1)).reshape(rows, batch, width1)
+        if self.has_const:
+            forms[..., 0] += self.const
+        rm_used = RM[used]
+        r_mag = (self.abs_coeff @ rm_used.reshape(n_used, 2 * batch)).reshape(rows, 2, batch)
+        # the rows' own remainders |A| r, the trace-time constant errors, the rounding of the
+        # products and sums (accumulated_error's bound: |A| mag bounds every term's magnitude)
+        # and the coefficient errors |E| mag: ONE non-negative expression, inflated once for
+        # its own rounding (at most terms + 6 roundings along a path, 3 terms + 4 products)
+        factor, underflow = _accumulated_factor(terms, width1)
+        if self.has_const:
+            total = (
+                r_mag[:, 0] + self.const_err + ((r_mag[:, 1] + self.abs_const) * factor + underflow)
+            )
+        else:  # no constants: the same expression without its zero terms
+            total = r_mag[:, 0] + (r_mag[:, 1] * factor + underflow)
+        if self.has_error:
+            total = total + self.error @ rm_used[:, 1]
+        return forms, rounding.inflate_nonneg(total, terms + 6, 3 * terms + 4)
+
+
+@cache
+def _accumulated_factor(n_terms: int, n_summed: int) -> tuple[float, float]:
+    """(factor, underflow) of rounding.accumulated_error(., n_terms, n_summed)."""
+    factor = rounding.gamma(n_terms + 1) * (1.0 + 2.0 * rounding.gamma(n_terms + n_summed + 2))
+    return factor, float(n_terms + 1) * float(n_summed + 1) * rounding.ETA
+
+
+@cache
+def _single_factor(n_summed: int) -> tuple[float, float]:
+    """(factor, underflow) of rounding.single_op_error(., n_summed)."""
+    return rounding.U * (1.0 + 2.0 * rounding.gamma(n_summed + 2)), float(
+        n_summed + 1
+    ) * rounding.ETA
+
+
+class Level:
+    """Nodes start..start+k (new numbering) of kinds `counts` (in KINDS order); is_cos (k_trig,)
+    marks the cosines among the sin/cos nodes; `combination` gives their arguments."""
+
+    def __init__(self, start: int, counts: dict[str, int], is_cos: np.ndarray, combination):
+        self.start = start
+        self.k = sum(counts.values())
+        self.stop = start + self.k
+        edges = np.cumsum([0] + [counts.get(kind, 0) for kind in KINDS])
+        self.slices = {kind: slice(edges[i], edges[i + 1]) for i, kind in enumerate(KINDS)}
+        self.n_mul = counts.get("mul", 0)
+        self.is_cos = is_cos[:, None]
+        self.combination = combination
+        self.n_sign = counts.get("sign", 0)
+        self.is_mul = (np.arange(self.k) < self.n_mul)[:, None]
+        self._factors: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def _error_factors(self, width1: int) -> tuple[np.ndarray, np.ndarray]:
+        """Per node (k, 1): the coefficient-error factor and underflow of its kind (products
+        accumulated_error(., 2, W + 1), linearised single_op_error(., W + 1), sign none)."""
+        if width1 not in self._factors:
+            acc, one = _accumulated_factor(2, width1), _single_factor(width1)
+            factor, underflow = np.full((self.k, 1), one[0]), np.full((self.k, 1), one[1])
+            factor[: self.n_mul], underflow[: self.n_mul] = acc
+            factor[self.slices["sign"]], underflow[self.slices["sign"]] = 0.0, 0.0
+            self._factors[width1] = factor, underflow
+        return self._factors[width1]
+
+    def evaluate(self, G: np.ndarray, RM: np.ndarray) -> None:
+        """Compute this level's nodes into G[start:stop] and RM[start:stop] (in place).
+
+        Every remainder is ONE non-negative expression of upper bounds (the kind's extra,
+        then its coefficient error), inflated once with rounding.inflate_nonneg for its own
+        rounding: at most 10 roundings along any path, at most 10 products."""
+        A, a_r = self.combination.apply(G, RM)
+        width = A.shape[-1] - 1
+        m = A[:, :, 0]
+        # radius of each argument: sum |g| + r (W + 1 roundings)
+        rho = rounding.inflate_nonneg(np.abs(A[..., 1:]).sum(axis=-1) + a_r, width + 1)
+        k, n_mul = self.k, self.n_mul
+        if n_mul == k:
+            self._products(G, RM, A, a_r, rho)
+            return
+        value = np.empty((k, m.shape[1]))
+        s1 = np.empty_like(value)
+        extra = np.empty_like(value)
+        if n_mul:
+            cl, cr = m[:n_mul], m[k:]
+            abs_l, abs_r = np.abs(cl), np.abs(cr)
+            value[:n_mul], s1[:n_mul] = cl * cr, cr
+            # (|La| + ra)(|Lb| + rb) - |La||Lb| + ra |cb| + rb |ca| <= rho_a rho_b + ...
+            extra[:n_mul] = rho[:n_mul] * rho[k:] + a_r[:n_mul] * abs_r + a_r[k:] * abs_l
+        for kind in ("trig", "ss", "abs"):
+            part = self.slices[kind]
+            if part.stop > part.start:
+                v, slope, v_err, slope_err, rest = _LINEARISED[kind](self, m[part], rho[part])
+                value[part], s1[part] = v, slope
+                # |slope| r + rest + value error + slope error * rho
+                extra[part] = np.abs(slope) * a_r[part] + rest + v_err + slope_err * rho[part]
+        part = self.slices["sign"]
+        if self.n_sign:
+            lo = rounding.add_down(m[part], -rho[part])
+            hi = rounding.add_up(m[part], rho[part])
+            value[part] = np.where(lo >= 0.0, 1.0, np.where(hi <= 0.0, -1.0, 0.0))
+            s1[part] = 0.0
+            extra[part] = np.where((lo >= 0.0) | (hi <= 0.0), 0.0, 1.0)
+        # the wide part: generators s1 gL + s2 gR, written in place
+        out = G[self.start : self.stop]
+        out[:, :, 0] = value
+        generators = out[:, :, 1:]
+        np.multiply(s1[:, :, None], A[:k, :, 1:], out=generators)
+        if n_mul:
+            generators[:n_mul] += m[:n_mul, :, None] * A[k:, :, 1:]
+        raw = np.abs(generators).sum(axis=-1)
+        abs_value = np.abs(value)
+        # coefficient errors: products accumulated_error(|ca| rho_b + |cb| rho_a + |c|, 2,
+        # W + 1); linearised single_op_error(|value| + sum |g|, W + 1)
+        total = abs_value + raw
+        if n_mul:
+            total[:n_mul] = abs_l * rho[k:] + abs_r * rho[:n_mul] + abs_value[:n_mul]
+        factor, underflow = self._error_factors(width + 1)
+        r = rounding.inflate_nonneg(extra + (total * factor + underflow), 10)
+        rm = RM[self.start : self.stop]
+        rm[:, 0] = r
+        # magnitude |c| + sum |g| + r (W + 2 roundings)
+        rm[:, 1] = rounding.inflate_nonneg(abs_value + raw + r, width + 2)
+
+    def _products(self, G, RM, A, a_r, rho) -> None:
+        """evaluate() of a level of products only: the same expressions, without the
+        per-kind assembly."""
+        k, width = self.k, A.shape[-1] - 1
+        cl, cr = A[:k, :, 0], A[k:, :, 0]
+        rho_l, rho_r, r_l, r_r = rho[:k], rho[k:], a_r[:k], a_r[k:]
+        abs_l, abs_r = np.abs(cl), np.abs(cr)
+        value = cl * cr
+        out = G[self.start : self.stop]
+        out[:, :, 0] = value
+        generators = out[:, :, 1:]
+        np.multiply(cr[:, :, None], A[:k, :, 1:], out=generators)
+        generators += cl[:, :, None] * A[k:, :, 1:]
+        raw = np.abs(generators).sum(axis=-1)
+        abs_value = np.abs(value)
+        factor, underflow = _accumulated_factor(2, width + 1)
+        total = abs_l * rho_r + abs_r * rho_l + abs_value
+        extra = rho_l * rho_r + r_l * abs_r + r_r * abs_l
+        r = rounding.inflate_nonneg(extra + (total * factor + underflow), 10)
+        rm = RM[self.start : self.stop]
+        rm[:, 0] = r
+        rm[:, 1] = rounding.inflate_nonneg(abs_value + raw + r, width + 2)
+
+
+def _trig(level: Level, m: np.ndarray, rho: np.ndarray):
+    """sin or cos (level.is_cos) linearised: |f''| <= 1, so |R| <= rho^2 / 2 (and <= 2;
+    min keeps the relative rounding bound of the enclosing expression)."""
+    s, c = np.sin(m), np.cos(m)
+    errors = _libm_error(np.stack([s, c]))
+    is_cos = level.is_cos
+    value = np.where(is_cos, c, s)
+    slope = np.where(is_cos, -s, c)
+    value_err = np.where(is_cos, errors[1], errors[0])
+    slope_err = np.where(is_cos, errors[0], errors[1])
+    rest = np.minimum(0.5 * (rho * rho), 2.0)
+    return value, slope, value_err, slope_err, rest
+
+
+def _signed_square(level: Level, m: np.ndarray, rho: np.ndarray):
+    """x|x| (affine_form.signed_square): slope 2|m|, R in [0, rho^2] or |R| <= rho^2."""
+    rho2 = rounding.mul_up(rho, rho)
+    same_sign = np.abs(m) >= rho
+    half = rounding.mul_up(0.5, rho2)  # enters the centre: an upper bound of rho^2 / 2
+    value = m * np.abs(m) + np.where(same_sign, np.sign(m) * half, 0.0)
+    value_err = rounding.single_op_error(np.abs(m * m) + half, 2)
+    rest = np.where(same_sign, half, rho2)
+    return value, 2.0 * np.abs(m), value_err, 0.0, rest
+
+
+def _absolute(level: Level, m: np.ndarray, rho: np.ndarray):
+    """|x| (affine_form.absolute): +-x without a sign change, else the min-range form."""
+    lo, hi = rounding.add_down(m, -rho), rounding.add_up(m, rho)
+    positive, negative = lo >= 0.0, hi <= 0.0
+    straddles = ~(positive | negative)
+    safe_rho = np.where(straddles, rho, 1.0)
+    alpha = np.where(straddles, np.clip(m / safe_rho, -1.0, 1.0), np.where(positive, 1.0, -1.0))
+    # |x| - alpha x is convex on [lo, hi], 0 at x = 0, largest at an end point: top (where
+    # it straddles: -lo, hi, 1 +- alpha >= 0), halved; half enters the centre
+    top = np.where(straddles, np.maximum(-lo * (1.0 + alpha), hi * (1.0 - alpha)), 0.0)
+    half = rounding.inflate_nonneg(0.5 * top, 3)
+    value = alpha * m + half
+    value_err = rounding.single_op_error(np.abs(alpha * m) + half, 2)
+    return value, alpha, value_err, 0.0, np.where(straddles, half, 0.0)
+
+
+_LINEARISED = {"trig": _trig, "ss": _signed_square, "abs": _absolute}
