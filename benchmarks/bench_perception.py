@@ -30,8 +30,9 @@ def _frames(settings, effects, n: int) -> list[np.ndarray]:
     rng = np.random.default_rng(0)
     images = []
     for k in range(n):
-        # A straight approach from 2.5 m to 0.2 m before the opening, slightly off-centre.
-        x = -2.7 + 2.3 * k / max(n - 1, 1)
+        # A straight approach from the nose 2.5 m before the opening to 0.5 m inside the cage
+        # (all the tags: the main one alone far out, two or three together near the cage).
+        x = -2.7 + 3.0 * k / max(n - 1, 1)
         state = np.array([x, 0.1 * np.sin(0.05 * k), 0.05, 0.1 * np.cos(0.03 * k), 0, 0, 0, 0])
         images.append(render(state, settings.camera, settings.marker, rng, effects)[0])
     return images
@@ -84,7 +85,8 @@ def measure() -> dict:
         "model_ms_min": 1e3 * min(model_times),
         "model_ms_max": 1e3 * max(model_times),
         "process_model": settings.filter.process_model,
-        "marker": f"{settings.marker.kind} {settings.marker.size_m} m",
+        "marker": f"{settings.marker.kind} "
+        + " + ".join(f"{spec.size_m} m" for spec in settings.marker),
     }
 
 

@@ -2,9 +2,11 @@
 
 Modules (import what you need; nothing heavy is imported here):
     config       settings from configs/camera.toml, cage.toml [marker], perception.toml
+    config_io    typed, range-checked TOML tables (errors name file and key)
+    markers      the cage's markers (MarkerSpec, MarkerSet) and their layout checks
     geometry     cage / body / camera / marker frames
-    detection    AprilTag 36h11 (cv2.aruco) and QR (cv2.QRCodeDetector) corners
-    pose         solvePnP (IPPE_SQUARE) + 4-DOF refinement + rejection
+    detection    AprilTag 36h11 (cv2.aruco, nested tags) and QR (cv2.QRCodeDetector) corners
+    pose         one PnP over all tags' corners (IPPE for one) + 4-DOF refinement + rejection
     filter       filterpy Kalman filter over pose and cage-frame rates
     sensors      gyro yaw rate and DVL velocity samples as filter measurements
     interval     the observation interval (Estimate), widening while lost, timeout
@@ -12,5 +14,6 @@ Modules (import what you need; nothing heavy is imported here):
     pipeline     Perception: frame -> Estimate (pure of I/O)
     calibration  the measurement-noise model fitted from measured errors
     evaluation   coverage and errors along simulated docking runs
+    bands        widths and coverage by distance band (nose position)
     node         the zenoh node (rovshield node perception)
 """

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from perception.config import NoiseModel, PerceptionSettings, SyntheticEffects
+from perception.markers import as_marker_set
 
 __all__ = ["ErrorSamples", "fit_noise_model", "measure_errors"]
 
@@ -57,7 +58,10 @@ def measure_errors(
     from sim_stub.camera import render
 
     rng = np.random.default_rng(seed)
-    detector = MarkerDetector(settings.marker)
+    # The table is the main (reference) tag's: calibrate on it alone; other tags use it scaled
+    # (NoiseModel.reference_size_m).
+    marker = as_marker_set(settings.marker).main
+    detector = MarkerDetector(marker)
     ranges, angles, errors = [], [], []
     for _ in range(samples):
         state = np.zeros(8)
@@ -65,12 +69,12 @@ def measure_errors(
         state[1] = rng.uniform(-0.35, 0.35)
         state[2] = rng.uniform(-0.25, 0.25)
         state[3] = rng.uniform(-0.4, 0.4)
-        image, _ = render(state, settings.camera, settings.marker, rng, effects)
+        image, _ = render(state, settings.camera, marker, rng, effects)
         gray, _ = frame_to_gray(image, settings.camera)
         detection = None if gray is None else detector.detect(gray)
         if detection is None:
             continue
-        pose = estimate_pose(detection, settings.camera, settings.marker, settings.detection)
+        pose = estimate_pose(detection, settings.camera, marker, settings.detection)
         if isinstance(pose, str):
             continue
         error = pose.pose - state[:4]

@@ -1,19 +1,21 @@
 """Perception settings loaded from TOML and validated: camera, marker, detection, noise, filter.
 
 Files: configs/camera.toml (intrinsics, mount, stream, source, synthetic effects),
-configs/cage.toml `[marker]` (read only here; the coordinator owns that file) and
+configs/cage.toml `[marker]` and `[[marker.extra]]` (the markers; perception.markers) and
 configs/perception.toml. Every error names the file, the key and the allowed range.
 """
 
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from perception.config_io import ConfigError, Table, read_toml
+from perception.markers import MarkerSet, MarkerSpec, as_marker_set, layout_problems
 
 __all__ = [
     "CONFIG_DIR",
@@ -22,6 +24,7 @@ __all__ = [
     "DetectionSettings",
     "FilterSettings",
     "IntervalSettings",
+    "MarkerSet",
     "MarkerSpec",
     "NoiseModel",
     "PerceptionSettings",
@@ -36,96 +39,6 @@ __all__ = [
 ]
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
-
-
-class ConfigError(ValueError):
-    """A configuration file is missing, unreadable or has a value out of range."""
-
-
-def _read(path: Path) -> dict[str, Any]:
-    try:
-        with open(path, "rb") as handle:
-            return tomllib.load(handle)
-    except FileNotFoundError as error:
-        raise ConfigError(f"{path}: file not found") from error
-    except tomllib.TOMLDecodeError as error:
-        raise ConfigError(f"{path}: not valid TOML: {error}") from error
-
-
-class _Table:
-    """Typed, range-checked access to one TOML table; errors say file and dotted key."""
-
-    def __init__(self, path: Path, data: dict[str, Any], name: str) -> None:
-        self.path = path
-        self.name = name
-        value: Any = data
-        for part in name.split("."):
-            value = value.get(part) if isinstance(value, dict) else None
-        if not isinstance(value, dict):
-            raise ConfigError(f"{path}: missing table [{name}]")
-        self.data = value
-
-    def _where(self, key: str) -> str:
-        return f"{self.path}: {self.name}.{key}"
-
-    def _raw(self, key: str, default: Any) -> Any:
-        if key in self.data:
-            return self.data[key]
-        if default is None:
-            raise ConfigError(f"{self._where(key)} is missing")
-        return default
-
-    def number(
-        self, key: str, lo: float, hi: float, default: float | None = None, open_lo: bool = False
-    ) -> float:
-        value = self._raw(key, default)
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{self._where(key)} must be a number, got {value!r}")
-        value = float(value)
-        low_ok = value > lo if open_lo else value >= lo
-        if not (math.isfinite(value) and low_ok and value <= hi):
-            bracket = "(" if open_lo else "["
-            raise ConfigError(f"{self._where(key)} = {value} is outside {bracket}{lo}, {hi}]")
-        return value
-
-    def integer(self, key: str, lo: int, hi: int, default: int | None = None) -> int:
-        value = self._raw(key, default)
-        if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-            raise ConfigError(f"{self._where(key)} = {value!r} must be an integer in [{lo}, {hi}]")
-        return value
-
-    def vector(
-        self, key: str, length: int, lo: float, hi: float, default: Any = None
-    ) -> tuple[float, ...]:
-        value = self._raw(key, default)
-        if not isinstance(value, list | tuple) or len(value) != length:
-            raise ConfigError(f"{self._where(key)} must be a list of {length} numbers")
-        out = []
-        for item in value:
-            if isinstance(item, bool) or not isinstance(item, int | float):
-                raise ConfigError(f"{self._where(key)} must hold numbers, got {item!r}")
-            if not (math.isfinite(item) and lo <= item <= hi):
-                raise ConfigError(f"{self._where(key)} element {item} is outside [{lo}, {hi}]")
-            out.append(float(item))
-        return tuple(out)
-
-    def range_pair(self, key: str, lo: float, hi: float) -> tuple[float, float]:
-        pair = self.vector(key, 2, lo, hi)
-        if pair[0] > pair[1]:
-            raise ConfigError(f"{self._where(key)} must be [low, high] with low <= high")
-        return pair[0], pair[1]
-
-    def choice(self, key: str, allowed: tuple[str, ...], default: str | None = None) -> str:
-        value = self._raw(key, default)
-        if value not in allowed:
-            raise ConfigError(f"{self._where(key)} = {value!r} must be one of {allowed}")
-        return value
-
-    def text(self, key: str, default: str | None = None) -> str:
-        value = self._raw(key, default)
-        if not isinstance(value, str) or not value:
-            raise ConfigError(f"{self._where(key)} must be a non-empty string")
-        return value
 
 
 @dataclass(frozen=True)
@@ -173,22 +86,13 @@ class SyntheticEffects:
 
 
 @dataclass(frozen=True)
-class MarkerSpec:
-    """The cage's marker: kind "apriltag" | "qr", AprilTag id, QR payload, edge [m], centre in C."""
-
-    kind: str
-    tag_id: int
-    qr_payload: str
-    size_m: float
-    centre_m: tuple[float, float, float]
-
-
-@dataclass(frozen=True)
 class DetectionSettings:
     max_reprojection_error_px: float
     min_side_px: float
     max_tilt_rad: float
     border_margin_px: float
+    # A tag joins the largest usable one when its side is at least this [px].
+    min_extra_side_px: float = 30.0
 
 
 @dataclass(frozen=True)
@@ -196,17 +100,39 @@ class NoiseModel:
     """Measurement std of (x, y, z [m], psi [rad]) as a function of range d and viewing angle a.
 
     sigma_i = margin * (c0_i + c1_i d + c2_i d^2) * (1 + angle_gain (1 / cos a - 1)).
-    coefficients: shape (4, 3), rows x, y, z, psi.
+    coefficients: shape (4, 3), rows x, y, z, psi. reference_size_m: the marker edge [m] the
+    table was fitted at; a marker of edge s looks like that one scaled by q = s / s_ref (the
+    same image from q times closer), so with it
+        sigma_i(d, a, s) = q sigma_i(d / q, a) (positions), sigma_psi(d / q, a) (yaw)
+    (None: the table is used as is for any size).
     """
 
     margin: float
     angle_gain: float
     coefficients: tuple[tuple[float, float, float], ...]
+    reference_size_m: float | None = None
+    correlation_y_psi: float = 0.0
+    multi_tag_factor: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
 
-    def sigma(self, range_m: float, view_angle_rad: float) -> np.ndarray:
-        """Per-measurement standard deviations, shape (4,)."""
+    def covariance(self, sigma: np.ndarray) -> np.ndarray:
+        """Measurement covariance (4, 4) from the stds sigma (4,): diagonal, plus the y-psi
+        term rho sigma_y sigma_psi."""
+        r = np.diag(np.asarray(sigma, dtype=np.float64) ** 2)
+        r[1, 3] = r[3, 1] = self.correlation_y_psi * sigma[1] * sigma[3]
+        return r
+
+    def sigma(
+        self, range_m: float, view_angle_rad: float, size_m: float | None = None
+    ) -> np.ndarray:
+        """Per-measurement standard deviations, shape (4,), for a marker of edge size_m."""
+        scale = 1.0
+        if size_m is not None and self.reference_size_m is not None:
+            scale = size_m / self.reference_size_m
+        d = range_m / scale
         c = np.asarray(self.coefficients)
-        base = c[:, 0] + c[:, 1] * range_m + c[:, 2] * range_m**2
+        ranged = c[:, 1] * d + c[:, 2] * d**2
+        ranged[:3] *= scale
+        base = c[:, 0] + ranged
         angle = min(abs(view_angle_rad), math.radians(80.0))
         return self.margin * base * (1.0 + self.angle_gain * (1.0 / math.cos(angle) - 1.0))
 
@@ -263,7 +189,7 @@ class PerceptionSettings:
     """Everything the pipeline needs, loaded together by `load_perception`."""
 
     camera: CameraModel
-    marker: MarkerSpec
+    marker: MarkerSet
     detection: DetectionSettings
     noise: NoiseModel
     filter: FilterSettings
@@ -274,10 +200,10 @@ class PerceptionSettings:
 def load_camera(path: Path | str | None = None) -> CameraModel:
     """Load the camera model from configs/camera.toml (or `path`)."""
     path = Path(path) if path else CONFIG_DIR / "camera.toml"
-    data = _read(path)
-    intr = _Table(path, data, "intrinsics")
-    mount = _Table(path, data, "mount")
-    stream = _Table(path, data, "stream")
+    data = read_toml(path)
+    intr = Table(path, data, "intrinsics")
+    mount = Table(path, data, "mount")
+    stream = Table(path, data, "stream")
     width = intr.integer("width_px", 16, 8192)
     height = intr.integer("height_px", 16, 8192)
     return CameraModel(
@@ -296,7 +222,7 @@ def load_camera(path: Path | str | None = None) -> CameraModel:
 def load_effects(path: Path | str | None = None) -> SyntheticEffects:
     """Load the synthetic camera's effects from configs/camera.toml `[synthetic]`."""
     path = Path(path) if path else CONFIG_DIR / "camera.toml"
-    table = _Table(path, _read(path), "synthetic")
+    table = Table(path, read_toml(path), "synthetic")
     return SyntheticEffects(
         seed=table.integer("seed", 0, 2**31 - 1),
         haze_attenuation_per_m=table.number("haze_attenuation_per_m", 0.0, 5.0),
@@ -325,9 +251,9 @@ class SourceSettings:
 def load_source(path: Path | str | None = None) -> SourceSettings:
     """Load configs/camera.toml `[source]`."""
     path = Path(path) if path else CONFIG_DIR / "camera.toml"
-    data = _read(path)
-    table = _Table(path, data, "source")
-    stream = _Table(path, data, "stream")
+    data = read_toml(path)
+    table = Table(path, data, "source")
+    stream = Table(path, data, "stream")
     return SourceSettings(
         kind=table.choice("kind", ("synthetic", "opencv")),
         device=table.text("device", "0"),
@@ -337,32 +263,77 @@ def load_source(path: Path | str | None = None) -> SourceSettings:
     )
 
 
-def load_marker(path: Path | str | None = None) -> MarkerSpec:
-    """Load the marker from configs/cage.toml `[marker]`."""
+MAX_EXTRA_MARKERS = 8
+
+
+def load_marker(path: Path | str | None = None) -> MarkerSet:
+    """Load the markers from configs/cage.toml: `[marker]` (the main one) and the optional
+    `[[marker.extra]]` AprilTags (id, size_m, centre_m each), validated as a layout
+    (perception.markers.layout_problems; the wall size from `[cage]` when present)."""
     path = Path(path) if path else CONFIG_DIR / "cage.toml"
-    table = _Table(path, _read(path), "marker")
-    return MarkerSpec(
-        kind=table.choice("kind", ("apriltag", "qr")),
-        tag_id=table.integer("id", 0, 586),
-        qr_payload=table.text("qr_payload", "rovshield-cage-0"),
-        size_m=table.number("size_m", 0.01, 5.0),
-        centre_m=table.vector("centre_m", 3, -10.0, 10.0),  # type: ignore[arg-type]
+    data = read_toml(path)
+    table = Table(path, data, "marker")
+    kind = table.choice("kind", ("apriltag", "qr"))
+    payload = table.text("qr_payload", "rovshield-cage-0")
+    markers = [
+        MarkerSpec(
+            kind=kind,
+            tag_id=table.integer("id", 0, 586),
+            qr_payload=payload,
+            size_m=table.number("size_m", 0.01, 5.0),
+            centre_m=table.vector("centre_m", 3, -10.0, 10.0),  # type: ignore[arg-type]
+        )
+    ]
+    extra = table.data.get("extra", [])
+    if not isinstance(extra, list) or not all(isinstance(item, dict) for item in extra):
+        raise ConfigError(f"{path}: marker.extra must be an array of tables ([[marker.extra]])")
+    if len(extra) > MAX_EXTRA_MARKERS:
+        raise ConfigError(
+            f"{path}: marker.extra has {len(extra)} entries; at most {MAX_EXTRA_MARKERS}"
+        )
+    for index, item in enumerate(extra):
+        entry = Table(path, {"entry": item}, "entry")
+        entry.name = f"marker.extra[{index}]"
+        unknown = sorted(set(item) - {"id", "size_m", "centre_m"})
+        if unknown:
+            raise ConfigError(
+                f"{path}: marker.extra[{index}] has unknown keys {unknown}; "
+                "allowed: id, size_m, centre_m"
+            )
+        markers.append(
+            MarkerSpec(
+                kind="apriltag",
+                tag_id=entry.integer("id", 0, 586),
+                qr_payload=payload,
+                size_m=entry.number("size_m", 0.01, 5.0),
+                centre_m=entry.vector("centre_m", 3, -10.0, 10.0),  # type: ignore[arg-type]
+            )
+        )
+    cage = data.get("cage") if isinstance(data.get("cage"), dict) else {}
+    half_width, half_height = (
+        0.5 * cage[key] if isinstance(cage.get(key), int | float) else None
+        for key in ("inner_width_m", "inner_height_m")
     )
+    marker_set = MarkerSet(tuple(markers))
+    problems = layout_problems(marker_set, half_width, half_height)
+    if problems:
+        raise ConfigError(f"{path}: " + "; ".join(problems))
+    return marker_set
 
 
 def load_perception(
     path: Path | str | None = None,
     camera: CameraModel | None = None,
-    marker: MarkerSpec | None = None,
+    marker: MarkerSpec | MarkerSet | None = None,
 ) -> PerceptionSettings:
     """Load configs/perception.toml (or `path`) with the camera and marker settings."""
     path = Path(path) if path else CONFIG_DIR / "perception.toml"
-    data = _read(path)
-    det = _Table(path, data, "detection")
-    marker = marker or load_marker()
-    noise = _Table(path, data, f"noise.{marker.kind}")
-    filt = _Table(path, data, "filter")
-    interval = _Table(path, data, "interval")
+    data = read_toml(path)
+    det = Table(path, data, "detection")
+    marker = as_marker_set(marker) if marker is not None else load_marker()
+    noise = Table(path, data, f"noise.{marker.kind}")
+    filt = Table(path, data, "filter")
+    interval = Table(path, data, "interval")
     sensors = _load_sensors(path, data)
     coefficients = tuple(
         noise.vector(name, 3, 0.0, 10.0) for name in ("x_m", "y_m", "z_m", "psi_rad")
@@ -382,11 +353,21 @@ def load_perception(
             min_side_px=det.number("min_side_px", 2.0, 2000.0),
             max_tilt_rad=math.radians(det.number("max_tilt_deg", 0.0, 90.0, None, True)),
             border_margin_px=det.number("border_margin_px", 0.0, 100.0),
+            min_extra_side_px=det.number("min_extra_side_px", 2.0, 2000.0, 30.0),
         ),
         noise=NoiseModel(
             margin=noise.number("margin", 0.0, 100.0, None, True),
             angle_gain=noise.number("angle_gain", 0.0, 100.0),
             coefficients=coefficients,  # type: ignore[arg-type]
+            reference_size_m=(
+                noise.number("reference_size_m", 0.01, 5.0)
+                if "reference_size_m" in noise.data
+                else None
+            ),
+            correlation_y_psi=noise.number("correlation_y_psi", -0.99, 0.99, 0.0),
+            multi_tag_factor=noise.vector(  # type: ignore[arg-type]
+                "multi_tag_factor", 4, 0.05, 10.0, [1.0, 1.0, 1.0, 1.0]
+            ),
         ),
         filter=FilterSettings(
             max_accel_m_s2=filt.vector("max_accel_m_s2", 3, 1e-3, 100.0),  # type: ignore[arg-type]
@@ -409,7 +390,7 @@ def load_perception(
     )
 
 
-def _flag(table: _Table, key: str, default: bool) -> bool:
+def _flag(table: Table, key: str, default: bool) -> bool:
     value = table.data.get(key, default)
     if not isinstance(value, bool):
         raise ConfigError(f"{table._where(key)} must be true or false, got {value!r}")
@@ -420,7 +401,7 @@ def _load_sensors(path: Path, data: dict[str, Any]) -> SensorSettings:
     """[sensors] (optional: without it no rate sensor is fused)."""
     if "sensors" not in data:
         return SensorSettings()
-    table = _Table(path, data, "sensors")
+    table = Table(path, data, "sensors")
     default = SensorSettings()
     return SensorSettings(
         gyro=_flag(table, "gyro", default.gyro),

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from perception.bands import band_table, coverage_lower_bound
 from perception.config import PerceptionSettings, SyntheticEffects
 
 __all__ = ["EvaluationReport", "docking_trajectories", "evaluate", "random_start_states"]
@@ -198,6 +199,10 @@ class EvaluationReport:
     contained: list[np.ndarray] = field(default_factory=list)
     widths: list[np.ndarray] = field(default_factory=list)
     truth_x: list[float] = field(default_factory=list)
+    nose_x: list[float] = field(default_factory=list)
+    frame_nose_x: list[float] = field(default_factory=list)
+    frame_valid: list[bool] = field(default_factory=list)
+    sensor_nose_x: list[float] = field(default_factory=list)
     sensor_contained: list[np.ndarray] = field(default_factory=list)
     sensor_widths: list[np.ndarray] = field(default_factory=list)
     target: float = 0.0
@@ -245,6 +250,26 @@ class EvaluationReport:
                 "interval_width_median": _medians(sensor_widths),
             },
             "joint_coverage_all_estimates": (float(both.all(axis=1).mean()) if len(both) else None),
+            "joint_coverage_lower_95": coverage_lower_bound(
+                int(inside.all(axis=1).sum()), len(inside)
+            ),
+            "joint_coverage_all_estimates_lower_95": coverage_lower_bound(
+                int(both.all(axis=1).sum()), len(both)
+            ),
+            "bands": band_table(
+                np.array(self.frame_nose_x),
+                np.array(self.frame_valid, dtype=bool),
+                np.array(self.nose_x),
+                inside,
+                widths,
+            ),
+            "bands_at_sensor_samples": band_table(
+                np.zeros(0),
+                np.zeros(0, bool),
+                np.array(self.sensor_nose_x),
+                sensor_inside,
+                sensor_widths,
+            ),
         }
 
 
@@ -280,6 +305,8 @@ def evaluate(
     rng = np.random.default_rng(seed)
     sensor_rng = np.random.default_rng([seed, 1])
     truth_vehicle = perturbed_vehicle(load_vehicle(), mismatch)
+    # The nose is half a body length ahead of the body-box centre.
+    nose_offset = float(truth_vehicle.body_half_extents[0])
     dt = 1.0 / settings.camera.fps
     n_runs = max(1, math.ceil(frames / steps_per_run))
     trajectories, commands = docking_trajectories(
@@ -313,6 +340,7 @@ def evaluate(
                 if extended is not None and extended.valid:
                     report.sensor_contained.append(extended.contains(sample_truth))
                     report.sensor_widths.append(extended.upper - extended.lower)
+                    report.sensor_nose_x.append(float(sample_truth[0]) + nose_offset)
             result = perception.process(image, k * dt, command, rates)
             report.frames += 1
             if result.measurement is not None:
@@ -321,6 +349,8 @@ def evaluate(
                     float(np.linalg.norm(result.measurement.pose[:3] - truth_state[:3]))
                 )
             estimate = result.estimate
+            report.frame_nose_x.append(float(truth_state[0]) + nose_offset)
+            report.frame_valid.append(bool(estimate.valid))
             if not estimate.valid:
                 continue
             report.valid += 1
@@ -333,4 +363,5 @@ def evaluate(
             report.contained.append(estimate.contains(truth_state))
             report.widths.append(estimate.upper - estimate.lower)
             report.truth_x.append(float(truth_state[0]))
+            report.nose_x.append(float(truth_state[0]) + nose_offset)
     return report

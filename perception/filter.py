@@ -287,8 +287,12 @@ class DockingKalman:
         stamp: float,
         command: np.ndarray | None = None,
         rates: Sequence[RateMeasurement] = (),
+        covariance: np.ndarray | None = None,
     ) -> str | None:
         """Fuse measurement z (4,) with std sigma (4,) taken at `stamp` [s].
+
+        covariance (4, 4): the full measurement covariance (correlated errors) in place of
+        diag(sigma^2), when given.
 
         command (4,): the command applied since the last update, if known (and a vehicle was
         given, and the last update is one frame period back): the prediction then runs the
@@ -300,6 +304,8 @@ class DockingKalman:
         """
         z = np.asarray(z, dtype=np.float64).reshape(N_MEAS).copy()
         r = np.diag(np.asarray(sigma, dtype=np.float64) ** 2)
+        if covariance is not None:
+            r = np.asarray(covariance, dtype=np.float64).reshape(N_MEAS, N_MEAS)
         if self.snapshot is None:
             self._initialise(z, r, stamp)
             return None

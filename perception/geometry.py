@@ -26,6 +26,7 @@ __all__ = [
     "cage_to_camera",
     "marker_corners_cage",
     "marker_object_points",
+    "vehicle_pose_from_camera",
     "vehicle_pose_from_marker",
     "yaw_matrix",
 ]
@@ -72,22 +73,34 @@ def cage_to_camera(pose: np.ndarray, camera: CameraModel) -> tuple[np.ndarray, n
     return r_kc, -r_kc @ centre
 
 
-def vehicle_pose_from_marker(
-    r_km: np.ndarray, t_km: np.ndarray, camera: CameraModel, marker: MarkerSpec
+def vehicle_pose_from_camera(
+    r_ck: np.ndarray, p_k: np.ndarray, camera: CameraModel
 ) -> tuple[np.ndarray, float, float]:
-    """The vehicle's (x, y, z, psi) in C, and its roll and pitch [rad], from the marker pose.
+    """The vehicle's (x, y, z, psi) in C, and its roll and pitch [rad], from the camera's
+    orientation R_CK (3, 3) and optical centre p_K (3,) in C.
 
-    r_km (3, 3), t_km (3,): X_K = r_km X_M + t_km (solvePnP's result). Roll and pitch come
-    back so the caller can reject poses that contradict the level-vehicle assumption.
+    Roll and pitch come back so the caller can reject poses that contradict the
+    level-vehicle assumption.
     """
-    # R_CK = R_CM R_KM^T ;  p_K = c - R_CK t_KM
-    r_ck = R_CAGE_FROM_MARKER @ r_km.T
-    p_k = np.asarray(marker.centre_m) - r_ck @ t_km
     r_cb = r_ck @ R_BODY_FROM_CAMERA.T
     psi = math.atan2(r_cb[1, 0], r_cb[0, 0])
     # ZYX Euler angles of R_CB: pitch = -asin(R[2, 0]), roll = atan2(R[2, 1], R[2, 2])
     pitch = -math.asin(max(-1.0, min(1.0, r_cb[2, 0])))
     roll = math.atan2(r_cb[2, 1], r_cb[2, 2])
     # The body centre from the level-vehicle mount: p_B = p_K - R_z(psi) o
-    p_b = p_k - yaw_matrix(psi) @ np.asarray(camera.mount_offset_m)
+    p_b = np.asarray(p_k) - yaw_matrix(psi) @ np.asarray(camera.mount_offset_m)
     return np.array([p_b[0], p_b[1], p_b[2], psi]), roll, pitch
+
+
+def vehicle_pose_from_marker(
+    r_km: np.ndarray, t_km: np.ndarray, camera: CameraModel, marker: MarkerSpec
+) -> tuple[np.ndarray, float, float]:
+    """The vehicle's (x, y, z, psi) in C, and its roll and pitch [rad], from the marker pose.
+
+    r_km (3, 3), t_km (3,): X_K = r_km X_M + t_km (solvePnP's result on the marker's own
+    square, marker_object_points).
+    """
+    # R_CK = R_CM R_KM^T ;  p_K = c - R_CK t_KM
+    r_ck = R_CAGE_FROM_MARKER @ r_km.T
+    p_k = np.asarray(marker.centre_m) - r_ck @ t_km
+    return vehicle_pose_from_camera(r_ck, p_k, camera)

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from perception.config import PerceptionSettings
+from perception.config import NoiseModel, PerceptionSettings
 from perception.detection import MarkerDetector
 from perception.filter import DockingKalman
 from perception.frames import frame_to_gray
@@ -31,7 +31,7 @@ from perception.interval import (
 from perception.pose import PoseMeasurement, estimate_pose
 from perception.sensors import RateMeasurement
 
-__all__ = ["FrameResult", "Perception"]
+__all__ = ["FrameResult", "Perception", "measurement_sigma"]
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +47,22 @@ class FrameResult:
     detected: bool
     measurement: PoseMeasurement | None
     note: str
+
+
+def measurement_sigma(noise: NoiseModel, measurement: PoseMeasurement) -> np.ndarray:
+    """Std (4,) of a pose solved from one or more markers: per state the smallest of the
+    markers' own sigmas (least squares over all their corners is at least as good as over the
+    best one's alone), times the noise model's multi_tag_factor when the main marker (index 0)
+    was solved with another."""
+    if not measurement.views:
+        return noise.sigma(measurement.range_m, measurement.view_angle_rad)
+    sigmas = [noise.sigma(v.range_m, v.view_angle_rad, v.size_m) for v in measurement.views]
+    best = np.min(np.stack(sigmas), axis=0)
+    # Calibrated on the main tag solved with a small one: their corners spread over the main
+    # tag, which fixes its yaw-lateral ambiguity. Small tags alone have no such spread.
+    if len(sigmas) > 1 and any(view.index == 0 for view in measurement.views):
+        best = best * np.asarray(noise.multi_tag_factor)
+    return best
 
 
 class Perception:
@@ -153,8 +169,9 @@ class Perception:
         measurement = estimate_pose(detection, s.camera, s.marker, s.detection)
         if isinstance(measurement, str):
             return FrameResult(self.estimate_at(stamp), True, True, None, measurement)
-        sigma = s.noise.sigma(measurement.range_m, measurement.view_angle_rad)
-        gated = self.filter.update(measurement.pose, sigma, stamp, command, rates)
+        sigma = measurement_sigma(s.noise, measurement)
+        covariance = s.noise.covariance(sigma)
+        gated = self.filter.update(measurement.pose, sigma, stamp, command, rates, covariance)
         if gated is not None:
             return FrameResult(self.estimate_at(stamp), True, True, None, gated)
         return FrameResult(self.estimate_at(stamp), True, True, measurement, "")

@@ -11,11 +11,10 @@ from functools import lru_cache
 
 import numpy as np
 
-from perception.config import MarkerSpec
+from perception.markers import PLATE_SCALE, MarkerSpec
 
 __all__ = ["PLATE_SCALE", "marker_pattern", "plate_texture"]
 
-PLATE_SCALE = 1.5
 QR_QUIET_ZONE_MODULES = 2  # cv2.QRCodeEncoder's border around the code
 
 

@@ -25,6 +25,15 @@ def test_interval_covers_the_truth_along_docking_runs() -> None:
     assert all(value >= coverage["joint"] for value in coverage["per_state"].values())
     assert report["position_error_median_m"] < 0.03
     assert report["yaw_error_median_deg"] < 2.0
+    bands = {row["band"]: row for row in report["bands"]}
+    # Every frame falls in exactly one of far / 1-2 m / 0-1 m / inside.
+    parts = ("far", "front_1_2m", "front_0_1m", "inside")
+    assert sum(bands[name]["frames"] for name in parts) == report["frames"]
+    assert sum(bands[name]["estimates"] for name in parts) == report["valid"]
+    # The runs end docked: some frames inside the cage, all localised (the nested tags).
+    assert bands["inside"]["frames"] > 0
+    assert bands["inside"]["valid"] == bands["inside"]["frames"]
+    assert bands["near"]["width_median"]["y"] < bands["front_1_2m"]["width_median"]["y"]
 
 
 def test_cli_json_reports_the_contract_fields(capsys) -> None:

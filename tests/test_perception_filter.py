@@ -152,3 +152,35 @@ def test_vehicle_model_prediction_tracks_a_commanded_run_better_than_constant_ve
                 assert np.all(np.abs(error) <= 4.0 * np.sqrt(np.diag(kf.snapshot.covariance)[4:]))
     rms = {name: np.sqrt(np.mean(np.square(v), axis=0)) for name, v in errors.items()}
     assert np.all(rms["model"] < rms["plain"])
+
+
+def test_correlated_y_psi_errors_keep_the_filter_consistent() -> None:
+    """Measurements whose y and psi errors move together (a planar target: e_y ~ -d e_psi):
+    with the correlation in R the filter stays consistent (NEES in its band, where treating
+    them as independent is far from it in the y-psi direction) and carries the correlation."""
+    noise = SETTINGS.noise
+    rho = noise.correlation_y_psi
+    assert rho < -0.5
+    sigma = np.array([0.01, 0.06, 0.005, 0.02])
+    r = noise.covariance(sigma)
+    chol = np.linalg.cholesky(r)
+    rng = np.random.default_rng(5)
+    runs, steps, dt = 40, 30, 0.1
+    nees, nees_independent, cross = [], [], []
+    for _ in range(runs):
+        filters = {True: DockingKalman(SETTINGS.filter), False: DockingKalman(SETTINGS.filter)}
+        position = np.array([-1.5, 0.05, 0.0, 0.05])
+        for k in range(steps):
+            z = position + chol @ rng.standard_normal(4)
+            filters[True].update(z, sigma, k * dt, covariance=r)
+            filters[False].update(z, sigma, k * dt)
+        for correlated, kf in filters.items():
+            error = kf.snapshot.mean[:4] - position
+            value = error @ np.linalg.solve(kf.snapshot.covariance[:4, :4], error)
+            (nees if correlated else nees_independent).append(value)
+        p = filters[True].snapshot.covariance
+        cross.append(p[1, 3] / np.sqrt(p[1, 1] * p[3, 3]))
+    upper = chi2.ppf(0.999, 4 * runs) / runs
+    assert 0.2 < float(np.mean(nees)) < upper
+    assert float(np.mean(nees_independent)) > float(np.mean(nees))
+    assert max(cross) < -0.5

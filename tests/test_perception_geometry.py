@@ -51,7 +51,10 @@ def test_pose_from_exact_corners_is_exact() -> None:
         state = random_pose(rng)
         corners = true_marker_corners(state, SETTINGS.camera, SETTINGS.marker)
         result = estimate_pose(
-            Detection(corners, "apriltag"), SETTINGS.camera, SETTINGS.marker, SETTINGS.detection
+            Detection.single(corners, "apriltag"),
+            SETTINGS.camera,
+            SETTINGS.marker,
+            SETTINGS.detection,
         )
         assert not isinstance(result, str), result
         np.testing.assert_allclose(result.pose, state[:4], atol=1e-5)
@@ -61,7 +64,7 @@ def test_pose_from_exact_corners_is_exact() -> None:
 def test_pose_rejects_corners_that_fit_no_square() -> None:
     corners = np.array([[300.0, 200.0], [360.0, 205.0], [380.0, 290.0], [290.0, 260.0]])
     result = estimate_pose(
-        Detection(corners, "apriltag"), SETTINGS.camera, SETTINGS.marker, SETTINGS.detection
+        Detection.single(corners, "apriltag"), SETTINGS.camera, SETTINGS.marker, SETTINGS.detection
     )
     assert isinstance(result, str) and ("reprojection" in result or "level" in result)
 

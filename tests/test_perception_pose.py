@@ -57,7 +57,8 @@ def test_pose_accuracy_over_ranges_and_angles(nose_distance_m: float) -> None:
 def detection_range(kind: str, size_m: float) -> float:
     """Largest camera-to-marker range [m] (on a coarse grid) at which the marker is decoded,
     head-on, in clear water with sensor noise."""
-    marker = dataclasses.replace(SETTINGS.marker, kind=kind, size_m=size_m)
+    # The main marker alone (no nested tag), of that kind and size.
+    marker = dataclasses.replace(SETTINGS.marker.main, kind=kind, size_m=size_m)
     detector = MarkerDetector(marker)
     effects = dataclasses.replace(NO_EFFECTS, noise_sigma=(2.0, 2.0), blur_sigma_px=(0.5, 0.5))
     rng = np.random.default_rng(0)

@@ -58,6 +58,7 @@ def test_interval_estimate_is_at_least_as_conservative_as_monte_carlo():
     settings = AssessmentSettings(
         radius=(0.06, 0.06, 0.0, 0.05, 0, 0, 0, 0),
         mc_samples=4000,
+        verified_mc=False,  # tests/test_reliability_verified_mc.py covers that estimate
         executor=SERIAL,
         estimate=EstimateSettings(bootstrap=100),
     )

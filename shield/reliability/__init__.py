@@ -2,7 +2,9 @@
 
 logs -> profile (OP, KL convergence: kl) -> partitions (cells, exact masses) -> verdicts
 (closed-loop verifier per cell, executor: local pool / Ray, resumable cache) -> estimate
-(pfd, bootstrap bound) beside montecarlo (Clopper-Pearson), tied together by assess and
-written by report. docking: the BlueROV2 system; reference: a system with a known answer.
+(pfd, bootstrap bound) beside montecarlo (Clopper-Pearson) and verified_mc (Monte Carlo's
+draws, each proven safe by a cell around it or counted failing), tied together by assess and
+written by report. docking: the BlueROV2 system (fast_engine: its affine-form verifier over a
+whole mission); reference: a system with a known answer.
 Nothing is imported here: import the modules you need.
 """

@@ -24,6 +24,7 @@ from shield.reliability.montecarlo import MonteCarloResult, monte_carlo
 from shield.reliability.partitions import Cells, clip_to_support, grid_cells, radius_cells
 from shield.reliability.profile import OperationalProfile, ProfileSettings, fit_profile
 from shield.reliability.verdicts import CellVerifier, VerifyCells
+from shield.reliability.verified_mc import VerifiedMonteCarlo, draw_cells, verified_monte_carlo
 
 __all__ = ["Assessment", "AssessmentSettings", "ReliabilitySystem", "assess", "assess_samples"]
 
@@ -46,18 +47,29 @@ class AssessmentSettings:
     """radius: half-width of the cells around samples (scalar or per component). grid: cells
     per active component instead (None = radius cells); grid_margin: how many of the OP's
     largest kernel widths the grid extends beyond the samples. split_budget: verifier boxes
-    per cell (1 = no splitting). mc_samples: Monte Carlo runs (0 = none)."""
+    per cell (1 = no splitting). mc_samples: Monte Carlo runs (0 = none). verified_mc: also
+    verify a cell around every Monte Carlo draw (verified_mc.py). reported: which estimate
+    the summary's pfd / pfd_upper are, "cells" (OP mass of verified cells) or "verified-mc"."""
 
-    radius: float | tuple[float, ...] = 0.05
+    radius: float | tuple[float, ...] = 0.005
     grid: int | None = None
     grid_margin: float = 3.0
     split_budget: int = 1
     kl_step: int = 50
     mc_samples: int = 1000
     mc_seed: int = 1
+    verified_mc: bool = True
+    reported: str = "cells"
     profile: ProfileSettings = field(default_factory=ProfileSettings)
     estimate: EstimateSettings = field(default_factory=EstimateSettings)
     executor: ExecutorSettings = field(default_factory=ExecutorSettings)
+
+    def __post_init__(self) -> None:
+        if self.reported not in ("cells", "verified-mc"):
+            raise ValueError(
+                "AssessmentSettings.reported must be 'cells' or 'verified-mc', "
+                f"got {self.reported!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -74,11 +86,25 @@ class Assessment:
     system_description: str
     state_names: tuple[str, ...]
     seconds: dict[str, float]
+    verified_mc: VerifiedMonteCarlo | None = None
 
     @property
     def conservative(self) -> bool:
-        """The interval estimate is at least as pessimistic as Monte Carlo's point estimate."""
-        return self.monte_carlo is None or self.estimate.pfd_upper >= self.monte_carlo.pfd
+        """Both verified estimates are at least as pessimistic as Monte Carlo's point estimate
+        (and verified Monte Carlo met no simulated failure in a proven-safe cell)."""
+        if self.monte_carlo is None:
+            return True
+        vmc = self.verified_mc
+        return self.estimate.pfd_upper >= self.monte_carlo.pfd and (
+            vmc is None or (vmc.pfd_upper >= self.monte_carlo.pfd and vmc.contradictions == 0)
+        )
+
+    @property
+    def reported_pfd(self) -> tuple[float, float]:
+        """(pfd, pfd_upper) of the estimate chosen by settings.reported."""
+        if self.settings.reported == "verified-mc" and self.verified_mc is not None:
+            return self.verified_mc.pfd, self.verified_mc.pfd_upper
+        return self.estimate.pfd, self.estimate.pfd_upper
 
 
 def build_cells(
@@ -134,6 +160,15 @@ def assess_samples(
             settings.estimate.confidence,
         )
         seconds["monte_carlo"] = time.perf_counter() - t
+    vmc = None
+    if mc is not None and settings.verified_mc:
+        t = time.perf_counter()
+        d_lo, d_hi = draw_cells(mc.states, np.asarray(settings.radius), profile)
+        draw_run = run_cells(fn, d_lo, d_hi, settings.executor)
+        vmc = verified_monte_carlo(
+            mc, draw_run.results, profile, settings.estimate.bootstrap, settings.estimate.seed
+        )
+        seconds["verified_mc"] = time.perf_counter() - t
     return Assessment(
         logs,
         x,
@@ -147,6 +182,7 @@ def assess_samples(
         system.description,
         tuple(system.state_names),
         seconds,
+        vmc,
     )
 
 

@@ -1,12 +1,17 @@
 """The system under assessment: the BlueROV2 docking into the cage under the shipped policy.
 
-- Verifier: the closed-loop reachability verifier (shield.reach.closed_loop.reach_batch) over
-  `horizon.steps` control periods from each cell, the property being that every
-  whole-period enclosure is "safe" for the cage collision test (shield.plant.box_check).
+- Verifier: closed-loop reachability over `horizon.steps` control periods from each cell,
+  the property being that every enclosure is "safe" for the cage collision test
+  (shield.plant.box_check). Two engines (`verifier.engine`):
+  "affine" (default): shield.reliability.fast_engine, the shield's affine-form engine
+  (shield.runtime.fast_reach) batched over the cells; a cell stops verified as soon as its
+  whole end-of-period box is docked (the mission ends there, as in the simulator);
+  "taylor": shield.reach.closed_loop.reach_batch with Taylor models, which keeps flying a
+  docked box (only more pessimistic).
+  Neither feeds observation noise to the policy: Monte Carlo runs it on the true state.
 - Monte Carlo: the vectorised simulator (shield.plant.simulate) over the same horizon with
   the same policy; a run fails when the body touches a wall (checked after every RK4
-  sub-step). Once docked a simulated vehicle is frozen, while the verifier keeps flying it:
-  this only makes the verifier more pessimistic, never less.
+  sub-step). Once docked a simulated vehicle is frozen. A timeout is not a failure in either.
 
 Settings come from configs/reliability.toml (validated, errors name file, key and range);
 the period and RK4 sub-steps of the simulation from configs/profile.toml. Everything heavy
@@ -38,6 +43,7 @@ DEFAULT_CONFIG = REPO / "configs" / "reliability.toml"
 @dataclass(frozen=True)
 class ReliabilityConfig:
     steps: int
+    engine: str
     taylor_order: int
     bernstein_order: int
     mode: str
@@ -46,6 +52,9 @@ class ReliabilityConfig:
     search_samples: int
     mc_batch_size: int
     path: str
+    max_generators: int = 96
+    control_symbols: int = 16
+    cells_per_call: int = 64
 
 
 def load_reliability_config(path: str | Path | None = None) -> ReliabilityConfig:
@@ -55,15 +64,26 @@ def load_reliability_config(path: str | Path | None = None) -> ReliabilityConfig
     cfg = ConfigReader.open(DEFAULT_CONFIG if path is None else path)
     return ReliabilityConfig(
         steps=cfg.integer("horizon.steps", lo=1, hi=100_000),
+        engine=cfg.choice("verifier.engine", ("affine", "taylor")),
         taylor_order=cfg.integer("verifier.taylor_order", lo=1, hi=8),
         bernstein_order=cfg.integer("verifier.bernstein_order", lo=1, hi=12),
         mode=cfg.choice("verifier.mode", ("optimized", "polar")),
-        integration_substeps=cfg.integer("verifier.integration_substeps", lo=1, hi=64),
+        integration_substeps=_substeps(cfg),
         max_width_m=cfg.number("verifier.max_width_m", lo=0.0, lo_open=True),
         search_samples=cfg.integer("verifier.search_samples", lo=0, hi=100_000),
         mc_batch_size=cfg.integer("montecarlo.batch_size", lo=1, hi=1_000_000),
         path=str(cfg.path),
+        max_generators=cfg.integer("verifier.max_generators", lo=1, hi=1024),
+        control_symbols=cfg.integer("verifier.control_symbols", lo=0, hi=1024),
     )
+
+
+def _substeps(cfg: Any) -> int:
+    """verifier.integration_substeps: 1..64, a power of two (exact step sizes, affine engine)."""
+    value = cfg.integer("verifier.integration_substeps", lo=1, hi=64)
+    if value & (value - 1):
+        raise cfg.error("verifier.integration_substeps", f"{value} is not a power of two")
+    return value
 
 
 def _file_digest(*paths: Path) -> str:
@@ -120,19 +140,56 @@ class DockingVerifier:
     fingerprint: str
 
     def verify_cells(self, lo: np.ndarray, hi: np.ndarray) -> list[Any]:
-        """Verified / Unknown from reach_batch; an unknown cell becomes Violated when one
-        of `search_samples` simulated starts in it (centre, then seeded uniform draws)
-        touches the cage within the horizon."""
-        from shield.reach.closed_loop import reach_batch
-
+        """Verified / Unknown from the configured engine; an unknown cell becomes Violated
+        when one of `search_samples` simulated starts in it (centre, then seeded uniform
+        draws) touches the cage within the horizon."""
         problem, settings, config = _problem_parts(self.config_path)
-        verdicts = list(reach_batch(problem, lo, hi, settings).verdicts)
+        if config.engine == "affine":
+            verdicts = _affine_verdicts(problem, config, lo, hi)
+        else:
+            from shield.reach.closed_loop import reach_batch
+
+            verdicts = list(reach_batch(problem, lo, hi, settings).verdicts)
         unknown = [i for i, v in enumerate(verdicts) if type(v).__name__ == "Unknown"]
         if unknown and config.search_samples > 0:
             for i, example in zip(unknown, _search(lo[unknown], hi[unknown], config), strict=True):
                 if example is not None:
                     verdicts[i] = example
         return verdicts
+
+
+def _affine_verdicts(problem: Any, config: ReliabilityConfig, lo, hi) -> list[Any]:
+    """Verified / Unknown per box from shield.reliability.fast_engine, in batches of
+    `cells_per_call` rows (each row's result does not depend on the others in its batch)."""
+    from shield.reach.verdict import Unknown, Verified
+    from shield.reliability.fast_engine import fast_verify_cells
+    from shield.runtime.fast_reach import FastReachSettings
+
+    engine_settings = FastReachSettings(
+        substeps=config.integration_substeps,
+        max_generators=config.max_generators,
+        mode=config.mode,
+        control_symbols=config.control_symbols,
+    )
+    check = problem.properties[0].hook
+    lo = np.asarray(lo, dtype=np.float64)
+    hi = np.asarray(hi, dtype=np.float64)
+    out: list[Any] = []
+    for s in range(0, lo.shape[0], config.cells_per_call):
+        part = fast_verify_cells(
+            problem.dynamics,
+            problem.network,
+            check,
+            lo[s : s + config.cells_per_call],
+            hi[s : s + config.cells_per_call],
+            problem.steps,
+            problem.control_period,
+            engine_settings,
+            max_width=config.max_width_m,
+        )
+        for ok, why in zip(part.verified, part.reasons, strict=True):
+            out.append(Verified() if ok else Unknown(why))
+    return out
 
 
 def _simulate(states: np.ndarray, config: ReliabilityConfig, record: bool) -> Any:
@@ -209,8 +266,15 @@ class DockingSystem:
         config = load_reliability_config(self.config_path)
         return (
             f"BlueROV2 docking under the shipped TD3 actor; failure = cage contact within "
-            f"{config.steps} control periods; verifier: {config.mode} mode, Taylor order "
-            f"{config.taylor_order}, Bernstein order {config.bernstein_order}"
+            f"{config.steps} control periods (a mission ends once docked); verifier: "
+            + (
+                f"affine engine, {config.integration_substeps} substeps, "
+                f"{config.max_generators} generators, {config.mode} mode"
+                if config.engine == "affine"
+                else f"Taylor models, {config.mode} mode, Taylor order {config.taylor_order}, "
+                f"Bernstein order {config.bernstein_order}"
+            )
+            + "; no observation noise"
         )
 
     @property
@@ -221,6 +285,10 @@ class DockingSystem:
             REPO / "configs" / "bluerov2.toml",
             REPO / "configs" / "cage.toml",
             REPO / "configs" / "profile.toml",
+            # the engines' code: a changed engine must not reuse cached verdicts
+            REPO / "shield" / "reliability" / "fast_engine.py",
+            *sorted((REPO / "shield" / "runtime").glob("*.py")),
+            *sorted((REPO / "shield" / "reach").glob("*.py")),
         )
         return DockingVerifier(self.config_path, f"docking:{digest}")
 

@@ -46,13 +46,14 @@ class ExecutorSettings:
     """kind: "serial" (in this process), "local" (process pool), "ray". workers: pool size
     (None = all cores). address: Ray cluster address (None = start or reuse a local one).
     chunk_size: cells per task (one batched verifier call); the same whatever the executor,
-    so that the batches, and with them the results, do not depend on it.
+    so that the batches, and with them the results, do not depend on it (the affine engine
+    batches the rows of a chunk: 16 amortises its per-step overhead, measured ~3x over 4).
     cache_dir: where finished cells are kept (None = no cache)."""
 
     kind: Literal["serial", "local", "ray"] = "local"
     workers: int | None = None
     address: str | None = None
-    chunk_size: int = 4
+    chunk_size: int = 16
     cache_dir: Path | None = None
     progress: bool = True
 

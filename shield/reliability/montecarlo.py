@@ -45,6 +45,9 @@ class MonteCarloResult:
     pfd_upper: float
     confidence: float
     running_failures: np.ndarray
+    states: np.ndarray | None = None  # (n, d) the initial states drawn, in order
+    components: np.ndarray | None = None  # (n,) the OP mixture term of each draw
+    failed: np.ndarray | None = None  # (n,) bool, the simulated outcome of each draw
 
     def running(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(n (m,), pfd (m,), upper (m,)) after each sample."""
@@ -66,12 +69,16 @@ def monte_carlo(
         raise ValueError(f"monte_carlo: n_samples must be >= 1, got {n_samples}")
     rng = np.random.default_rng(seed)
     failed = np.zeros(n_samples, bool)
+    states = np.zeros((n_samples, profile.n_dims))
+    components = np.zeros(n_samples, dtype=int)
     for s in range(0, n_samples, batch_size):
-        x0 = profile.sample(min(batch_size, n_samples - s), rng)
+        x0, k0 = profile.sample_with_components(min(batch_size, n_samples - s), rng)
         out = np.asarray(failure_fn(x0), dtype=bool).reshape(-1)
         if out.shape[0] != x0.shape[0]:
             raise RuntimeError(f"failure_fn returned {out.shape[0]} values for {x0.shape[0]}")
         failed[s : s + x0.shape[0]] = out
+        states[s : s + x0.shape[0]] = x0
+        components[s : s + x0.shape[0]] = k0
     k = int(failed.sum())
     return MonteCarloResult(
         n_samples,
@@ -80,4 +87,7 @@ def monte_carlo(
         clopper_pearson_upper(k, n_samples, confidence),
         confidence,
         np.cumsum(failed),
+        states,
+        components,
+        failed,
     )

@@ -188,8 +188,15 @@ class OperationalProfile:
 
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
         """(n, d) draws from the OP."""
+        return self.sample_with_components(n, rng)[0]
+
+    def sample_with_components(
+        self, n: int, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(n, d) draws from the OP and (n,) the mixture term each came from (for a KDE: the
+        mission whose kernel it was drawn from). Same draws as `sample` for the same rng."""
         k = rng.choice(self.n_components, size=n, p=self.weights)
-        return self.means[k] + self.scales[k] * rng.standard_normal((n, self.n_dims))
+        return self.means[k] + self.scales[k] * rng.standard_normal((n, self.n_dims)), k
 
 
 def _check_boxes(lo: np.ndarray, hi: np.ndarray, d: int) -> tuple[np.ndarray, np.ndarray]:

@@ -32,11 +32,12 @@ STATUS_COLOURS = {
 def summary(a: Assessment) -> dict[str, Any]:
     """The `--json` object: missions, cells, pfd, pfd_upper and the Monte Carlo figures."""
     mc = a.monte_carlo
+    pfd, pfd_upper = a.reported_pfd
     return {
         "missions": int(a.samples.shape[0]),
         "cells": len(a.cells),
-        "pfd": float(a.estimate.pfd),
-        "pfd_upper": float(a.estimate.pfd_upper),
+        "pfd": float(pfd),
+        "pfd_upper": float(pfd_upper),
         "mc_samples": 0 if mc is None else mc.n_samples,
         "mc_pfd": None if mc is None else float(mc.pfd),
         "mc_pfd_upper": None if mc is None else float(mc.pfd_upper),
@@ -60,9 +61,30 @@ def _details(a: Assessment) -> dict[str, Any]:
         "bootstrap_replicates": int(e.bootstrap_pfd.size),
         "profile": a.profile.description,
         "conservative_vs_monte_carlo": a.conservative,
+        "reported_estimate": a.settings.reported,
+        "cells_pfd": e.pfd,
+        "cells_pfd_upper": e.pfd_upper,
+        **_vmc_details(a),
         "seconds": a.seconds,
         "kl": [{"n": p.n_samples, "kl": p.kl, "stderr": p.stderr} for p in a.kl],
         "problems": [] if a.logs is None else [vars(p) for p in a.logs.problems],
+    }
+
+
+_REPORTED = {"cells": "interval (cell mass)", "verified-mc": "verified Monte Carlo"}
+
+
+def _vmc_details(a: Assessment) -> dict[str, Any]:
+    v = a.verified_mc
+    if v is None:
+        return {}
+    return {
+        "verified_mc_pfd": v.pfd,
+        "verified_mc_pfd_upper": v.pfd_upper,
+        "verified_mc_binomial_upper": v.binomial_upper,
+        "verified_mc_unproven": v.unproven,
+        "verified_mc_contradictions": v.contradictions,
+        "verified_mc_cell_status": v.statuses,
     }
 
 
@@ -187,9 +209,13 @@ def _plot_pfd(a: Assessment, path: Path) -> None:
         n, p, up = a.monte_carlo.running()
         ax.plot(n, p, color="#1f77b4", label="Monte Carlo pfd (first n runs)")
         ax.plot(n, up, color="#1f77b4", ls="--", label="Clopper-Pearson upper")
+    if a.verified_mc is not None:
+        n, p, up = a.verified_mc.running()
+        ax.plot(n, p, color="#2ca02c", label="verified Monte Carlo pfd (draws not proven safe)")
+        ax.plot(n, up, color="#2ca02c", ls="--", label="its Clopper-Pearson upper")
     ax.set_xscale("log")
     ax.set_ylim(-0.02, 1.02)
-    ax.set_xlabel("samples (missions for the interval estimate, runs for Monte Carlo)")
+    ax.set_xlabel("samples (missions for the interval estimate, draws for both Monte Carlo curves)")
     ax.set_ylabel("probability of failure per docking")
     ax.legend(fontsize=7)
     fig.tight_layout()
@@ -251,6 +277,20 @@ def write_report(a: Assessment, out_dir: str | Path) -> Path:
             f"| Monte Carlo pfd ({mc.failures} failures in {mc.n_samples} runs) | {_fmt(mc.pfd)} |",
             f"| Monte Carlo Clopper-Pearson upper ({mc.confidence:.0%}) | {_fmt(mc.pfd_upper)} |",
         ]
+    v = a.verified_mc
+    if v is not None:
+        lines += [
+            f"| verified Monte Carlo pfd ({v.unproven} of the {v.n_samples} Monte Carlo draws"
+            f" not proven safe, a cell of half-width {s.radius} around each) | {_fmt(v.pfd)} |",
+            f"| verified Monte Carlo upper ({v.confidence:.0%}: Clopper-Pearson"
+            f" {_fmt(v.binomial_upper)}, bootstrap over missions) | {_fmt(v.pfd_upper)} |",
+            f"| draws that failed in simulation although proven safe (must be 0) |"
+            f" {v.contradictions} |",
+        ]
+    lines += [
+        "",
+        f"The summary's pfd is the {_REPORTED[s.reported]} estimate.",
+    ]
     lines += ["", "![pfd against samples](pfd.png)", ""]
     if mc is not None and not a.conservative:
         lines += [
@@ -321,7 +361,12 @@ def write_report(a: Assessment, out_dir: str | Path) -> Path:
         "How to read this: pfd counts every initial state the verifier could not prove safe as a"
         " failure, so it over-estimates the failure probability under the fitted OP; the upper"
         " bound adds the uncertainty of the OP itself (it was fitted from a finite number of"
-        " missions). Monte Carlo samples the same OP through the simulator and is the baseline.",
+        " missions). Monte Carlo samples the same OP through the simulator and is the baseline."
+        " Verified Monte Carlo takes Monte Carlo's own draws and counts every draw whose"
+        " surrounding cell the verifier did not prove safe as a failure: on the same draws it"
+        " is never below Monte Carlo, and it does not need the proven cells to hold OP mass"
+        " (in 8 dimensions the cells the verifier can prove over a whole mission hold almost"
+        " none, so the interval estimate stays near 1).",
         "",
     ]
     path = out / "report.md"

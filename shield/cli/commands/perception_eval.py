@@ -122,6 +122,13 @@ def run(args: argparse.Namespace) -> int:
     for name, value in coverage["per_state"].items():
         width = report["interval_width_median"][name]
         print(f"  {name:>3}: coverage {_fmt(value)}, median width {_fmt(width)}")
+    print("by band (true nose position; median full widths):")
+    for row in report["bands"]:
+        widths = " ".join(f"{k} {_fmt(v)}" for k, v in row["width_median"].items())
+        print(
+            f"  {row['band']:>12}: frames {row['frames']}, valid {row['valid']}, "
+            f"joint {_fmt(row['joint_coverage'])}; {widths}"
+        )
     return 0
 
 

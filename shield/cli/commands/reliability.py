@@ -20,8 +20,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="reliability-report", help="report directory")
     parser.add_argument(
         "--radius",
-        default="0.05",
-        help="half-width of the cells around mission starts: one number or 8 comma-separated",
+        default="0.005",
+        help="half-width of the cells around mission starts (and Monte Carlo draws): one number"
+        " or 8 comma-separated (the verifier proves whole missions from cells of ~0.005)",
     )
     parser.add_argument("--grid", type=int, default=None, help="grid cells per component instead")
     parser.add_argument("--executor", choices=("local", "ray", "serial"), default="local")
@@ -30,7 +31,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mc-samples", type=int, default=1000, help="Monte Carlo runs (0: none)")
     parser.add_argument("--profile", choices=("kde", "gmm"), default="kde", help="OP model")
     parser.add_argument("--bandwidth", default="scott", help="scott, silverman, cv or a factor")
-    parser.add_argument("--split-budget", type=int, default=1, help="verifier boxes per cell")
+    parser.add_argument(
+        "--split-budget",
+        type=int,
+        default=8,
+        help="verifier boxes per cell: an unknown cell is bisected until it has spent these",
+    )
+    parser.add_argument(
+        "--estimate",
+        choices=("cells", "verified-mc"),
+        default="cells",
+        help="which estimate pfd / pfd_upper report: OP mass of verified cells, or the Monte"
+        " Carlo draws each proven safe or counted failing (both are always in the report)",
+    )
+    parser.add_argument(
+        "--no-verified-mc",
+        action="store_true",
+        help="do not verify a cell around every Monte Carlo draw (saves mc-samples cells)",
+    )
     parser.add_argument("--bootstrap", type=int, default=200, help="bootstrap replicates")
     parser.add_argument("--confidence", type=float, default=0.95, help="one-sided level")
     parser.add_argument("--cache", default=None, help="cache of finished cells (OUT/cache)")
@@ -89,6 +107,8 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--grid: need >= 1 cells per component, got {args.grid}")
         if args.mc_samples < 0:
             raise ValueError(f"--mc-samples: need >= 0, got {args.mc_samples}")
+        if args.estimate == "verified-mc" and (args.no_verified_mc or args.mc_samples == 0):
+            raise ValueError("--estimate verified-mc needs Monte Carlo draws (--mc-samples > 0)")
         if args.address is not None and args.executor != "ray":
             raise ValueError("--address only applies with --executor ray")
         out = Path(args.out)
@@ -97,6 +117,8 @@ def run(args: argparse.Namespace) -> int:
             grid=args.grid,
             split_budget=args.split_budget,
             mc_samples=args.mc_samples,
+            verified_mc=not args.no_verified_mc,
+            reported=args.estimate,
             profile=ProfileSettings(method=args.profile, bandwidth=bandwidth),
             estimate=EstimateSettings(confidence=args.confidence, bootstrap=args.bootstrap),
             executor=ExecutorSettings(
