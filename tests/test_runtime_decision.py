@@ -153,20 +153,38 @@ def test_passthrough_approves_unverified_but_still_fails_closed_on_stale_input(p
     assert stale.verdict == "fail_closed" and stale.sent.as_tuple() == (0.0, 0.0, 0.0, 0.0)
 
 
-def test_aged_box_contains_the_state_after_the_age(policy) -> None:
-    shield = Shield(_settings(), network=policy)
+def test_aged_box_contains_the_state_when_the_command_acts(policy) -> None:
+    """The aged interval holds the state at now + actuation latency, and the window every
+    state until then, for commands switching at any time among those that may act."""
+    from shield.plant.simulate import MATH_OPS, rk4_period
+
+    shield = Shield(_settings(actuation_latency_s=0.09), network=policy)
     now = time.monotonic()
-    estimate = _estimate(FAR, now - 0.1)
-    aged = shield.aged_box(estimate, now)  # nothing sent yet: any command may be acting
+    sent = shield.decide(DecisionInput(_estimate(FAR, now), _proposal([0.3, 0, 0, 0], now), now))
+    estimate = _estimate(FAR, now + 0.07)
+    candidate = np.array([0.6, -0.2, 0.1, 0.3])
+    later = now + 0.1
+    aged = shield.aged_box(estimate, later, (candidate,))
     assert aged is not None
-    lo, hi = aged
+    commands = np.vstack([sent.sent.as_tuple(), np.zeros(4), candidate])
+    age = 0.03 + shield.settings.actuation_latency_s
     rng = np.random.default_rng(2)
-    x0 = rng.uniform(estimate.lower, estimate.upper, size=(1000, 8))
-    commands = rng.choice([-1.0, 1.0], size=(1000, 4))
-    after = simulate(x0, lambda s: commands, 1, shield.params).states[:, 1]
-    assert np.all(after >= lo) and np.all(after <= hi)
-    # An estimate far too old for the margins cannot be aged: None (the shield fails closed).
-    assert shield.aged_box(_estimate(FAR, now - 3.0), now) is None
+
+    def inside_window(s: list[float]) -> None:
+        assert np.all(s >= aged.window_lo) and np.all(s <= aged.window_hi)
+
+    for _ in range(300):
+        state = rng.uniform(estimate.lower, estimate.upper)
+        switch = rng.uniform(0.0, age)
+        first, second = commands[rng.integers(0, 3, size=2)]
+        for command, span in ((first, switch), (second, age - switch)):
+            state = np.array(rk4_period(list(state), list(command), shield.params, span, 8,
+                                        MATH_OPS, on_substep=inside_window))  # fmt: skip
+        assert np.all(state >= aged.end_lo) and np.all(state <= aged.end_hi)
+    # the end box is tighter than the window for a moving vehicle's position
+    assert aged.end_hi[0] - aged.end_lo[0] < aged.window_hi[0] - aged.window_lo[0]
+    # An estimate far too old for its speeds cannot be aged: None (the shield fails closed).
+    assert shield.aged_box(_estimate(FAR, later - 3.0), later) is None
 
 
 def test_held_command_network_outputs_the_command() -> None:
@@ -192,12 +210,16 @@ def test_bad_shield_config_names_the_key(tmp_path) -> None:
 def test_a_committed_plan_is_continued_only_for_the_periods_it_covers(policy) -> None:
     shield = Shield(_settings(), network=policy)
     now = time.monotonic()
-    first = shield.decide(DecisionInput(_estimate(FAR, now), _proposal([0.3, 0, 0, 0], now), now))
+    # the proposal is back_off's own command: its backup plan holds it (no switch to come)
+    back_off = [-0.4, 0.0, 0.034, 0.0]
+    first = shield.decide(DecisionInput(_estimate(FAR, now), _proposal(back_off, now), now))
     assert first.verdict == "approve" and first.verified
     assert shield._plan is not None  # a backup plan was verified and committed
-    plan_command = tuple(shield._plan.command)
-    # the plan covers the periods after the first that it was proven for (N <= P <= plan_steps)
-    covered = shield._plan.steps_left
+    plan_command = tuple(back_off)
+    # the plans holding the sent command cover the periods after the first that they were
+    # proven for (N <= P <= plan_steps)
+    covered = max(p.steps_left for p in shield._plans
+                  if p.command is not None and np.array_equal(p.command, back_off))  # fmt: skip
     assert shield.settings.horizon_steps - 1 <= covered <= shield.settings.plan_steps - 1
     # An estimate too wide to verify anything (it reaches the cage walls): the plan proven by
     # the first decision goes on for the periods it covers, then neutral with an alarm.
@@ -206,10 +228,46 @@ def test_a_committed_plan_is_continued_only_for_the_periods_it_covers(policy) ->
     for k in range(1, covered + 2):
         t = now + 0.1 * k
         decision = shield.decide(
-            DecisionInput(_estimate(FAR, t, half=wide), _proposal([0.3, 0, 0, 0], t), t)
+            DecisionInput(_estimate(FAR, t, half=wide), _proposal(back_off, t), t)
         )
         sent.append((decision.fallback, decision.sent.as_tuple(), decision.verified))
     for fallback, command, verified in sent[:covered]:
         assert fallback.startswith("plan:") and verified
         assert command == pytest.approx(plan_command)
     assert sent[covered] == ("neutral_unverified", (0.0, 0.0, 0.0, 0.0), False)
+
+
+def test_a_plan_that_would_switch_commands_is_not_continued(policy) -> None:
+    """Under actuation latency the switch to a plan's later command could come up to the
+    latency early, which the plan's proof did not assume: such a plan does not go on."""
+    shield = Shield(_settings(actuation_latency_s=0.09), network=policy)
+    now = time.monotonic()
+    first = shield.decide(DecisionInput(_estimate(FAR, now), _proposal([0.3, 0, 0, 0], now), now))
+    assert first.verdict == "approve" and shield._plans
+    assert all(
+        not np.array_equal(p.command, [0.3, 0, 0, 0])
+        for p in shield._plans
+        if p.command is not None
+    )
+    wide = np.array([1.9, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0])
+    t = now + 0.1
+    decision = shield.decide(
+        DecisionInput(_estimate(FAR, t, half=wide), _proposal([0.3, 0, 0, 0], t), t)
+    )
+    assert decision.fallback == "neutral_unverified" and not decision.verified
+
+
+def test_an_overrun_continues_a_held_plan_that_keeps_the_acting_command(policy) -> None:
+    """A late decision is not used; a plan proven earlier that holds the command already
+    acting goes on (nothing switches), instead of unverified neutral."""
+    shield = Shield(_settings(), network=policy)
+    now = time.monotonic()
+    back_off = [-0.4, 0.0, 0.034, 0.0]
+    first = shield.decide(DecisionInput(_estimate(FAR, now), _proposal(back_off, now), now))
+    assert first.verdict == "approve" and first.verified
+    shield.settings = dataclasses.replace(shield.settings, deadline_ms=1e-6)
+    t = now + 0.1
+    late = shield.decide(DecisionInput(_estimate(FAR, t), _proposal([0.3, 0, 0, 0], t), t))
+    assert late.verdict == "fail_closed" and "deadline overrun" in late.reason
+    assert late.fallback.startswith("plan:") and late.verified
+    assert late.sent.as_tuple() == pytest.approx(back_off)

@@ -4,8 +4,11 @@ Each period (DESIGN.md, issue 7):
 1. Inputs are checked: an estimate that is missing, invalid or older than the limit, or a
    missing or stale proposal, fails closed to neutral thrust (nothing to verify, or no
    controller to follow a fallback with).
-2. The estimate's interval is aged soundly to "now" (bounded velocity and acceleration),
-   then the closed loop is verified over N steps: step 1 under the proposed command exactly,
+2. The estimate's interval is aged soundly to now + the actuation latency (the moment this
+   decision's command acts at the latest), for any switching among the commands that may act
+   meanwhile (those sent recently, neutral, this decision's candidates; ageing.py); the whole
+   window until then must be clear of the cage. Then the closed loop is verified over N
+   steps from the aged box: step 1 under the proposed command exactly,
    steps 2..N under the policy network itself, which sees the state plus a bounded
    observation error; the vehicle body must stay clear of every cage wall on every
    whole-period enclosure (between sampling instants too).
@@ -24,23 +27,27 @@ Each period (DESIGN.md, issue 7):
    livelock at the cage opening (benchmarks/results/shield_loop.md).
    With require_held_plan, a command is committed only when a held-command plan starting
    with it is proven (a law's plan needs the estimate within its noise bound to go on).
-   Nothing proven: the committed plan goes on (a held command, or a law while the estimate is
-   within its noise bound) while its proof covers the period; else neutral, unverified, with
-   an alarm. Any command that is not a committed plan's step clears the plans: their proofs
-   assumed their own commands.
-4. A decision that overruns its deadline fails closed to neutral: a late answer is no answer.
+   Nothing proven: the committed plan goes on while its proof covers the period (with a
+   positive actuation latency only while its next command is the one already acting: a
+   plan that switches commands would switch up to the latency early, which its proof did
+   not assume); else neutral, unverified, with an alarm. Any command that is not
+   a committed plan's step clears the plans: their proofs assumed their own commands.
+4. A decision that overruns its deadline is not used (its command would act later than it
+   assumed): a held plan committed earlier that keeps the acting command goes on, else
+   neutral (fail closed).
 """
 
 from __future__ import annotations
 
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from bus.messages import Command, ShieldDecision, StateEstimate
 from shield.runtime import candidates
+from shield.runtime.ageing import AgedInterval
 from shield.runtime.candidates import Row, split_box
 from shield.runtime.plans import NO_BOXES, UNVERIFIED, Check, Plan
 from shield.runtime.settings import ShieldSettings
@@ -123,6 +130,7 @@ class Shield:
         self._seq = 0
         self._recent_sent: deque[np.ndarray] = deque(maxlen=3)
         self._plans: list[Plan] = []  # committed plans sharing the commands sent so far
+        self._plans_before: list[Plan] = []  # the plans as this decision found them
         self._committed_now = False  # set by _commit, consumed by _finish
         self._engaged_left = 0  # periods the engaged fallback keeps control (engaged_steps)
         self._feedback_networks: dict = {}
@@ -165,30 +173,25 @@ class Shield:
             np.array([float(b[1]) for b in bounds]),
         )
 
-    def aged_box(self, estimate: StateEstimate, now: float) -> tuple[np.ndarray, np.ndarray] | None:
-        """The estimate's interval widened to contain the state at `now`, or None.
+    def aged_box(
+        self,
+        estimate: StateEstimate,
+        now: float,
+        candidates: tuple[np.ndarray, ...] = (),
+    ) -> AgedInterval | None:
+        """The estimate's interval aged to now + actuation latency (ageing.age_interval), for
+        any switching among the recent commands, neutral and `candidates`; None when no
+        enclosure is proven (the estimate is too old for its speeds)."""
+        from shield.runtime.ageing import age_interval
 
-        A-priori enclosure: if F bounds the derivative over a guess box G (for the commands
-        that can be acting: recent_command_box), and X0 + [0, T] F lies inside G, then every
-        state over the age T lies in X0 + [0, T] F. None when that cannot be shown (the
-        estimate is too old for its speeds).
-        """
         lo = np.asarray(estimate.lower, dtype=float)
         hi = np.asarray(estimate.upper, dtype=float)
-        age = max(0.0, now - estimate.stamp)
-        if age == 0.0:
-            return lo, hi
-        margin = np.asarray(self.settings.age_margin, dtype=float)
-        guess_lo, guess_hi = lo - margin, hi + margin
-        d_lo, d_hi = self.derivative_bounds(guess_lo, guess_hi, *self.recent_command_box())
-        # X0 + [0, T] F, rounded outward by a relative margin far above float64 error
-        new_lo = lo + age * np.minimum(d_lo, 0.0)
-        new_hi = hi + age * np.maximum(d_hi, 0.0)
-        pad = 1e-12 * (1.0 + np.abs(new_lo) + np.abs(new_hi))
-        new_lo, new_hi = new_lo - pad, new_hi + pad
-        if np.all(new_lo >= guess_lo) and np.all(new_hi <= guess_hi):
-            return new_lo, new_hi
-        return None
+        age = max(0.0, now - estimate.stamp) + self.settings.actuation_latency_s
+        command_lo, command_hi = self.recent_command_box()
+        if candidates:
+            stacked = np.vstack([command_lo, command_hi, *candidates])
+            command_lo, command_hi = stacked.min(axis=0), stacked.max(axis=0)
+        return age_interval(self.dynamics, lo, hi, age, command_lo, command_hi)
 
     def candidate_rows(self, proposal: np.ndarray | None, mean: np.ndarray) -> list[Row]:
         """The rows of one decision (shield.runtime.candidates.candidate_rows)."""
@@ -266,6 +269,17 @@ class Shield:
             return "proposal not finite"
         return None
 
+    def _first_commands(self, inp: DecisionInput) -> tuple[np.ndarray, ...]:
+        """Every command this decision may send: the proposal, each fallback's first command
+        for the estimate mean, the committed plans' next commands, neutral."""
+        mean = np.asarray(inp.estimate.mean, dtype=float)  # type: ignore[union-attr]
+        commands = [NEUTRAL] + [np.asarray(f.command_for(mean), dtype=float)
+                                for f in self.settings.fallbacks]  # fmt: skip
+        if inp.proposal is not None and self.proposal_problem(inp) is None:
+            commands.append(np.asarray(inp.proposal.as_tuple(), dtype=float))
+        commands += [p.command for p in self._plans if p.command is not None]
+        return tuple(np.clip(c, -1.0, 1.0) for c in commands)
+
     def decide(self, inp: DecisionInput) -> ShieldDecision:
         """One decision (see the module docstring). Never raises on bad input."""
         started = time.perf_counter()
@@ -280,18 +294,6 @@ class Shield:
                 "neutral_unverified",
                 _UNVERIFIED,
             )
-        aged = self.aged_box(inp.estimate, inp.now)  # type: ignore[arg-type]
-        if aged is None:
-            return self._finish(
-                inp,
-                started,
-                "fail_closed",
-                "state estimate too old to bound the state now: neutral",
-                NEUTRAL,
-                "neutral_unverified",
-                _UNVERIFIED,
-            )
-        lo, hi = aged
         proposal_problem = self.proposal_problem(inp)
         if proposal_problem is None and self.passthrough:
             proposal = np.asarray(inp.proposal.as_tuple(), dtype=float)  # type: ignore[union-attr]
@@ -304,6 +306,18 @@ class Shield:
                 "",
                 _UNVERIFIED,
             )
+        self._plans_before = [replace(p) for p in self._plans]
+        aged = self.aged_box(inp.estimate, inp.now, self._first_commands(inp))  # type: ignore[arg-type]
+        if aged is None:
+            problem = "state estimate too old to bound the state when the command acts"
+            return self._continue_or_fail(inp, started, problem)
+        # the window until the command acts (only with a latency: the past needs no proof)
+        latency = self.settings.actuation_latency_s > 0.0
+        window = self.collision.hook.check_batch(aged.window_lo[None], aged.window_hi[None])
+        if latency and window[0] != 0:
+            problem = "the state until this decision's command acts is not proven clear"
+            return self._continue_or_fail(inp, started, problem)
+        lo, hi = aged.end_lo, aged.end_hi
         if proposal_problem is None and self.settings.engine == "affine":
             return self._decide_batched(inp, started, lo, hi)
         if proposal_problem is None:
@@ -400,7 +414,7 @@ class Shield:
                 return self._finish(inp, started, verdict, reason, row.first, name, check)
         if self._plans:
             mean_lo_hi = (mean, lo, hi)
-            peeked = [(p, p.peek(*mean_lo_hi)) for p in self._plans]
+            peeked = [(p, self._keeps_acting(p.name, p.peek(*mean_lo_hi))) for p in self._plans]
             usable = [(p, c) for p, c in peeked if not isinstance(c, str)]
             if usable:
                 # held (needs no estimate) before feedback, then the longest remaining proof
@@ -425,6 +439,30 @@ class Shield:
         return self._finish(
             inp, started, verdict, reason, NEUTRAL, "neutral_unverified", UNVERIFIED
         )
+
+    def _continue_or_fail(self, inp: DecisionInput, started: float, problem: str) -> ShieldDecision:
+        """Nothing can be verified from this estimate: a held plan committed earlier that keeps
+        the acting command goes on (its proof needs no new estimate), else neutral."""
+        held = self._held_plan_keeping_command(self._plans)
+        if held is None:
+            return self._finish(inp, started, "fail_closed", f"{problem}: neutral", NEUTRAL,
+                                "neutral_unverified", _UNVERIFIED)  # fmt: skip
+        step = held.advance()
+        self._plans = [held]
+        horizon = self.settings.horizon_steps
+        check = Check(True, "committed plan", held.lower[step - 1 : step - 1 + horizon],
+                      held.upper[step - 1 : step - 1 + horizon])  # fmt: skip
+        reason = f"{problem}; continuing the held plan {held.name} at its step {step}"
+        return self._finish(inp, started, "fail_closed", reason, held.command,
+                            f"plan:{held.name}", check, keep_plan=True)  # fmt: skip
+
+    def _keeps_acting(self, name: str, command: np.ndarray | str) -> np.ndarray | str:
+        """The plan's next command if it is the one acting now, else why it cannot go on."""
+        if isinstance(command, str) or self.settings.actuation_latency_s == 0.0:
+            return command
+        if not self._recent_sent or not np.array_equal(command, self._recent_sent[-1]):
+            return f"the plan {name} would switch commands (not covered under actuation latency)"
+        return command
 
     def _commit(self, rows: list[tuple[Row, Check]]) -> None:
         """Remember the plans the rows proved (all start with the command sent now): each
@@ -451,6 +489,15 @@ class Shield:
             law=row.fallback.command_for, noise=check.noise,
         )  # fmt: skip
 
+    def _held_plan_keeping_command(self, plans: list[Plan]) -> Plan | None:
+        """A plan of `plans` that holds the command acting now and has steps left (its proof
+        covers going on without a switch), or None."""
+        for plan in plans:
+            if (plan.kind == "held" and plan.steps_left > 0 and self._recent_sent
+                    and np.array_equal(plan.command, self._recent_sent[-1])):  # fmt: skip
+                return plan
+        return None
+
     @property
     def _plan(self) -> Plan | None:
         """The preferred committed plan (None: nothing committed)."""
@@ -470,15 +517,27 @@ class Shield:
         """Publishable decision; the committed plan survives only if this decision sent its
         step (just committed, or continued): any other command invalidates its proof."""
         compute_ms = (time.perf_counter() - started) * 1e3
-        if compute_ms > self.settings.deadline_ms and outcome.verified:
+        if compute_ms > self.settings.deadline_ms and (outcome.verified or keep_plan):
+            reason = f"deadline overrun ({compute_ms:.1f} ms > {self.settings.deadline_ms} ms)"
             verdict, fallback, command, outcome = (
                 "fail_closed",
                 "neutral_unverified",
                 NEUTRAL,
                 _UNVERIFIED,
             )
-            reason = f"deadline overrun ({compute_ms:.1f} ms > {self.settings.deadline_ms} ms)"
             self._committed_now = keep_plan = False
+            self._plans = []
+            held = self._held_plan_keeping_command(self._plans_before)
+            if held is not None:
+                step = held.advance()
+                self._plans, keep_plan = [held], True
+                horizon = self.settings.horizon_steps
+                outcome = Check(True, "committed plan", held.lower[step - 1 : step - 1 + horizon],
+                                held.upper[step - 1 : step - 1 + horizon])  # fmt: skip
+                command, fallback = held.command, f"plan:{held.name}"
+                reason = f"{reason}; continuing the held plan {held.name} at its step {step}"
+            else:
+                reason = f"{reason}: neutral"
         if not (keep_plan or self._committed_now):
             self._plans = []
         self._committed_now = False

@@ -55,6 +55,7 @@ class ShieldSettings:
     max_estimate_age_s: float = 0.3
     max_proposal_age_s: float = 0.3
     deadline_ms: float = 80.0
+    actuation_latency_s: float = 0.0
     taylor_order: int = 2
     bernstein_order: int = 3
     mode: str = "optimized"
@@ -66,7 +67,6 @@ class ShieldSettings:
     engaged_steps: int = 0
     require_held_plan: bool = False
     observation_noise: tuple[float, ...] = (0.03,) * N_STATES
-    age_margin: tuple[float, ...] = (0.3, 0.3, 0.3, 0.3, 0.5, 0.5, 0.5, 1.5)
     fallbacks: tuple[FallbackCandidate, ...] = (FallbackCandidate("neutral", (0.0, 0.0, 0.0, 0.0)),)
 
     @property
@@ -147,6 +147,7 @@ def load_shield_settings(path: str | Path | None = None) -> ShieldSettings:
         max_estimate_age_s=cfg.number("timing.max_estimate_age_s", 0.0, 10.0, lo_open=True),
         max_proposal_age_s=cfg.number("timing.max_proposal_age_s", 0.0, 10.0, lo_open=True),
         deadline_ms=cfg.number("timing.deadline_ms", 0.0, 10_000.0, lo_open=True),
+        actuation_latency_s=cfg.number("timing.actuation_latency_s", 0.0, 10.0),
         taylor_order=cfg.integer("verification.taylor_order", 1, 6),
         bernstein_order=cfg.integer("verification.bernstein_order", 1, 10),
         mode=cfg.choice("verification.mode", ("optimized", "polar")),
@@ -158,6 +159,5 @@ def load_shield_settings(path: str | Path | None = None) -> ShieldSettings:
         engaged_steps=cfg.integer("verification.engaged_steps", 0, 10_000),
         require_held_plan=_flag(cfg, "verification.require_held_plan"),
         observation_noise=cfg.numbers("verification.observation_noise", N_STATES, 0.0, 10.0),
-        age_margin=cfg.numbers("verification.age_margin", N_STATES, 0.0, 100.0),
         fallbacks=fallbacks,
     )
