@@ -49,11 +49,17 @@ def test_prepared_hil_run_has_no_stub_and_a_telemetry_camera(tmp_path) -> None:
 
 def test_summary_counts_outcomes_vetoes_and_decision_times() -> None:
     results = [
-        MissionResult("a", (0.0,) * 8, "docked", 3.0, vetoes=2, decision_ms=[1.0, 3.0]),
-        MissionResult("b", (0.0,) * 8, "collision", 2.0, vetoes=0, decision_ms=[2.0]),
+        MissionResult(
+            "a", (0.0,) * 8, "docked", 3.0, vetoes=2, decision_ms=[1.0, 3.0], verify_ms=[1.0, 3.0]
+        ),  # fmt: skip
+        # b: a fail-closed decision (no verification) counts as a decision, not in the times
+        MissionResult(
+            "b", (0.0,) * 8, "collision", 2.0, vetoes=0, decision_ms=[2.0, 0.01], verify_ms=[2.0]
+        ),  # fmt: skip
     ]
     summary = summarise(results, "logs")
     assert summary["missions"] == 2 and summary["docked"] == 1 and summary["collisions"] == 1
+    assert summary["decisions"] == 4 and summary["verifying_decisions"] == 3
     assert summary["vetoes"] == 2 and summary["decision_ms_p50"] == pytest.approx(2.0)
 
 

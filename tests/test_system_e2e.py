@@ -187,3 +187,13 @@ def test_a_mission_that_collides_without_the_shield_does_not_with_it(shielded) -
     result = runner.fly("shielded", COLLIDING_START, 15.0)
     assert result.outcome != "collision"
     assert result.decisions > 50  # the shield decided all along (10 Hz)
+
+
+def test_a_shielded_docking_mission_docks(shielded) -> None:
+    """The product: with every node running and the shield deciding every command, a
+    mission from in front of the opening ends docked (perception's intervals, the realign
+    fallback and the policy's verified proposals take it in)."""
+    run, supervisor, runner, watch = shielded
+    result = runner.fly("shielded-dock", START, 40.0)
+    assert result.outcome == "docked", (result.outcome, result.vetoes, result.decisions)
+    assert result.decisions > 20

@@ -38,6 +38,9 @@ class MissionResult:
     vetoes: int = 0
     decisions: int = 0
     decision_ms: list[float] = field(default_factory=list)
+    # compute time of the decisions that ran a verification (not those that failed closed
+    # on their inputs in microseconds): what the latency figures are about
+    verify_ms: list[float] = field(default_factory=list)
     trajectory: list[tuple[float, ...]] = field(default_factory=list)
 
 
@@ -76,6 +79,8 @@ class MissionRunner:
                 return
             mission.decisions += 1
             mission.decision_ms.append(decision.compute_ms)
+            if decision.verdict != "fail_closed" or "deadline overrun" in decision.reason:
+                mission.verify_ms.append(decision.compute_ms)
             if decision.verdict == "veto":
                 mission.vetoes += 1
 
@@ -154,14 +159,16 @@ class MissionRunner:
 
 def summarise(results: list[MissionResult], log: str) -> dict:
     """The demo's per-configuration summary (the `--json` keys of the issue)."""
-    times = np.array([ms for r in results for ms in r.decision_ms], dtype=float)
+    times = np.array([ms for r in results for ms in r.verify_ms], dtype=float)
+    decisions = sum(len(r.decision_ms) for r in results)
     return {
         "missions": len(results),
         "docked": sum(r.outcome == "docked" for r in results),
         "collisions": sum(r.outcome == "collision" for r in results),
         "timeouts": sum(r.outcome == "timeout" for r in results),
         "vetoes": sum(r.vetoes for r in results),
-        "decisions": int(times.size),
+        "decisions": decisions,
+        "verifying_decisions": int(times.size),  # the decision_ms percentiles are over these
         "decision_ms_p50": float(np.percentile(times, 50)) if times.size else None,
         "decision_ms_p99": float(np.percentile(times, 99)) if times.size else None,
         "log": log,

@@ -21,7 +21,7 @@ HELP = "fly K docking missions against the SITL stub, with the shield and withou
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--missions", type=int, default=3, help="missions per run (default 3)")
+    parser.add_argument("--missions", type=int, default=6, help="missions per run (default 6)")
     parser.add_argument("--seed", type=int, default=1, help="seed of the initial states")
     parser.add_argument(
         "--no-shield", action="store_true", help="only the baseline run (proposals unverified)"
