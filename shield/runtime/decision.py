@@ -144,35 +144,6 @@ class Shield:
         commands = np.vstack([*self._recent_sent, NEUTRAL])
         return commands.min(axis=0), commands.max(axis=0)
 
-    def derivative_bounds(
-        self,
-        lo: np.ndarray,
-        hi: np.ndarray,
-        command_lo: np.ndarray | None = None,
-        command_hi: np.ndarray | None = None,
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Sound bounds of the state derivative over the state box and the command box
-        (default: any command in [-1, 1]^4).
-
-        The plant's one state_derivative, evaluated on a first-order Taylor model over the
-        12 variables (8 states, 4 commands) and range-bounded (outward rounded).
-        """
-        from shield.reach import TaylorModel, bound
-        from shield.reach.ops import TM_OPS
-
-        command_lo = -np.ones(4) if command_lo is None else command_lo
-        command_hi = np.ones(4) if command_hi is None else command_hi
-        box_lo = np.concatenate([lo, command_lo])
-        box_hi = np.concatenate([hi, command_hi])
-        variables = TaylorModel.from_box(box_lo, box_hi, 1)
-        components = [variables[i] for i in range(12)]
-        derivative = self.dynamics.rhs(components[:8], components[8:], TM_OPS)
-        bounds = [bound(d) for d in derivative]
-        return (
-            np.array([float(b[0]) for b in bounds]),
-            np.array([float(b[1]) for b in bounds]),
-        )
-
     def aged_box(
         self,
         estimate: StateEstimate,
