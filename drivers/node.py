@@ -3,12 +3,12 @@
 `rovshield node driver --config configs/driver.toml`. It subscribes to the approved-command
 key only (the bus ACL lets only the shield put there), feeds each Command with its own stamp
 to the driver's dead-man gate, and publishes Telemetry on driver/telemetry at
-`node.telemetry_rate_hz` (default 10 Hz) and its Health at 1 Hz (bus.node). Stale, missing or
+`node.telemetry_rate_hz` (default 25 Hz) and its Health at 1 Hz (bus.node). Stale, missing or
 bad commands become neutral MANUAL_CONTROL (drivers/command_gate.py); health says "warn"
 while the vehicle link is down.
 
 Optional [node] table of the config file:
-    telemetry_rate_hz = 10.0
+    telemetry_rate_hz = 25.0
     mode = "MANUAL"          # set once the vehicle is first heard ("" = leave it)
     arm_on_start = false     # arm once the vehicle is first heard (retried every 2 s until
                              # acknowledged; never re-armed automatically after a disarm)
@@ -30,7 +30,9 @@ from drivers.telemetry import TelemetrySnapshot, mode_number
 __all__ = ["main", "telemetry_message"]
 
 _LOG = logging.getLogger("rovshield.driver.node")
-_DEFAULT_TELEMETRY_HZ = 10.0
+# 25 Hz: the gyro and DVL samples perception fuses at most 40 ms old at a camera frame
+# (at 10 Hz the yaw-rate interval near the cage was 2-3x wider)
+_DEFAULT_TELEMETRY_HZ = 25.0
 
 
 def telemetry_message(

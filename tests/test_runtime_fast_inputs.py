@@ -251,17 +251,13 @@ def test_compiled_jets_enclose_the_solution_derivatives() -> None:
     """CompiledRhs(jet=3) contains x' = f, x'' = J f and x''' = d/dt x'' (nested central
     differences along the flow) at sample points of random state forms, held controls."""
     from shield.runtime.compiled_rhs import CompiledRhs
+    from tests.test_runtime_fast_reach import random_state_forms
 
     params = load_vehicle()
     dynamics = BlueROVDynamics(params)
     rng = np.random.default_rng(7)
     batch, width = 3, 4
-    centre = np.array([-1.0, 0.2, 0.1, 0.4, 0.3, -0.1, 0.05, 0.2])
-    state = [
-        af.Affine(centre[i] + rng.normal(0, 0.1, batch), rng.normal(0, 0.05, (batch, width)),
-                  np.full(batch, 0.01))
-        for i in range(8)
-    ]  # fmt: skip
+    state = random_state_forms(rng, batch, width)
     control = [af.Affine.constant(rng.uniform(-1, 1, batch), width) for _ in range(4)]
     jet = CompiledRhs(dynamics.rhs, 8, 4, jet=3)(state + control)
     step = 1e-4

@@ -198,6 +198,16 @@ def test_both_engines_approve_a_gentle_proposal_far_from_the_cage() -> None:
         assert np.asarray(decision.reach_lower).shape == (3, 8)
 
 
+def random_state_forms(rng: np.random.Generator, batch: int, width: int) -> list:
+    """8 affine state forms (batch rows, width generators) around an approach state."""
+    centre = np.array([-1.0, 0.2, 0.1, 0.4, 0.3, -0.1, 0.05, 0.2])
+    return [
+        af.Affine(centre[i] + rng.normal(0, 0.1, batch), rng.normal(0, 0.05, (batch, width)),
+                  np.full(batch, 0.01))
+        for i in range(8)
+    ]  # fmt: skip
+
+
 def test_compiled_dynamics_enclose_the_plant_and_its_time_derivative() -> None:
     """CompiledRhs (the traced state_derivative) contains f(x, u) and J(x) t at sample points."""
     from shield.runtime.compiled_rhs import CompiledRhs
@@ -206,12 +216,7 @@ def test_compiled_dynamics_enclose_the_plant_and_its_time_derivative() -> None:
     dynamics = BlueROVDynamics(params)
     rng = np.random.default_rng(3)
     batch, width = 3, 5
-    centre = np.array([-1.0, 0.2, 0.1, 0.4, 0.3, -0.1, 0.05, 0.2])
-    state = [
-        af.Affine(centre[i] + rng.normal(0, 0.1, batch), rng.normal(0, 0.05, (batch, width)),
-                  np.full(batch, 0.01))
-        for i in range(8)
-    ]  # fmt: skip
+    state = random_state_forms(rng, batch, width)
     tangent = [
         af.Affine(rng.normal(0, 0.5, batch), rng.normal(0, 0.1, (batch, width)),
                   np.full(batch, 0.02))
