@@ -278,12 +278,14 @@ class Shield:
                 _UNVERIFIED,
             )
         self._plans_before = [replace(p) for p in self._plans]
-        aged = self.aged_box(inp.estimate, inp.now, self._first_commands(inp))  # type: ignore[arg-type]
+        # this decision's candidates act only after `now`: they matter with a latency only
+        latency = self.settings.actuation_latency_s > 0.0
+        candidates = self._first_commands(inp) if latency else ()
+        aged = self.aged_box(inp.estimate, inp.now, candidates)  # type: ignore[arg-type]
         if aged is None:
             problem = "state estimate too old to bound the state when the command acts"
             return self._continue_or_fail(inp, started, problem)
         # the window until the command acts (only with a latency: the past needs no proof)
-        latency = self.settings.actuation_latency_s > 0.0
         window = self.collision.hook.check_batch(aged.window_lo[None], aged.window_hi[None])
         if latency and window[0] != 0:
             problem = "the state until this decision's command acts is not proven clear"
