@@ -108,6 +108,7 @@ def _run(settings, states, proposals) -> dict:
     shield = Shield(settings)
     wall, cpu, verdicts, vetoes, alarms = [], [], [], [], 0
     for state, proposal in zip(states, proposals, strict=True):
+        shield.reset()  # unrelated inputs: no plan or engaged fallback carries over
         now = time.monotonic()
         estimate = StateEstimate.around(state, HALF_WIDTHS, stamp=now, seq=0)
         command = Command.from_values(proposal, stamp=now, seq=0, source="policy")

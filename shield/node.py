@@ -10,7 +10,7 @@ from __future__ import annotations
 import time
 
 from bus import keys
-from bus.messages import Command, ShieldDecision, StateEstimate
+from bus.messages import Command, MissionEvent, ShieldDecision, StateEstimate
 from bus.node import NodeConfig, run_node
 
 __all__ = ["main"]
@@ -34,9 +34,16 @@ def main(config: NodeConfig) -> int:
         proposals = node.subscriber(keys.POLICY_PROPOSAL, Command)
         commands = node.publisher(keys.SHIELD_COMMAND, Command)
         decisions = node.publisher(keys.SHIELD_DECISION, ShieldDecision)
+        missions = node.subscriber(keys.MISSION, MissionEvent)
+        last_mission = None
         next_tick = time.monotonic()
         while node.running:
             node.tick()
+            mission = missions.latest()
+            if mission is not None and mission.received != last_mission:
+                last_mission = mission.received
+                if mission.message.event == "start":  # plans of the last mission prove nothing
+                    shield.reset()
             estimate, proposal = estimates.latest(), proposals.latest()
             decision = shield.decide(
                 DecisionInput(

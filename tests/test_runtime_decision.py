@@ -271,3 +271,12 @@ def test_an_overrun_continues_a_held_plan_that_keeps_the_acting_command(policy) 
     assert late.verdict == "fail_closed" and "deadline overrun" in late.reason
     assert late.fallback.startswith("plan:") and late.verified
     assert late.sent.as_tuple() == pytest.approx(back_off)
+
+
+def test_reset_forgets_the_committed_plans(policy) -> None:
+    shield = Shield(_settings(), network=policy)
+    now = time.monotonic()
+    shield.decide(DecisionInput(_estimate(FAR, now), _proposal([-0.4, 0.0, 0.034, 0.0], now), now))
+    assert shield._plans and shield._recent_sent
+    shield.reset()
+    assert not shield._plans and not shield._recent_sent and shield._engaged_left == 0

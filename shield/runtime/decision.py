@@ -135,6 +135,14 @@ class Shield:
         self._engaged_left = 0  # periods the engaged fallback keeps control (engaged_steps)
         self._feedback_networks: dict = {}
 
+    def reset(self) -> None:
+        """Forget what earlier decisions committed and sent (a new mission, or unrelated
+        inputs as in a benchmark): plans, the engaged fallback, the recent commands."""
+        self._plans, self._plans_before = [], []
+        self._committed_now = False
+        self._engaged_left = 0
+        self._recent_sent.clear()
+
     # -- verification -------------------------------------------------------------------
     def recent_command_box(self) -> tuple[np.ndarray, np.ndarray]:
         """Hull of the commands that can be acting now: the last few sent, and neutral
