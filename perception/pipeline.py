@@ -36,6 +36,17 @@ __all__ = ["FrameResult", "Perception", "measurement_sigma"]
 log = logging.getLogger(__name__)
 
 
+def sanitized_command(command: Any) -> np.ndarray | None:
+    """The applied command as 4 numbers clipped to [-1, 1], or None when unknown or bad (wrong
+    shape, non-finite): the filter then predicts without it."""
+    if command is None:
+        return None
+    command = np.asarray(command, dtype=np.float64).reshape(-1)
+    if command.shape != (4,) or not np.all(np.isfinite(command)):
+        return None
+    return np.clip(command, -1.0, 1.0)
+
+
 @dataclass(frozen=True)
 class FrameResult:
     """estimate: what to publish; frame_ok: the frame passed validation; detected: the
@@ -102,12 +113,7 @@ class Perception:
         """The estimate at the newest rate sample taken after the last frame (gyro, DVL),
         fused onto that frame's posterior (DockingKalman.extend); None when there is none.
         command: the command applied since that frame, when known."""
-        if command is not None:
-            command = np.asarray(command, dtype=np.float64).reshape(-1)
-            if command.shape != (4,) or not np.all(np.isfinite(command)):
-                command = None
-            else:
-                command = np.clip(command, -1.0, 1.0)
+        command = sanitized_command(command)
         try:
             extended = self.filter.extend(rates, command)
         except Exception:  # noqa: BLE001 - a sensor sample must never take the node down
@@ -141,12 +147,7 @@ class Perception:
         if gray is None:
             return self.reject(reason, float(stamp))
         self._last_stamp = float(stamp)
-        if command is not None:
-            command = np.asarray(command, dtype=np.float64).reshape(-1)
-            if command.shape != (4,) or not np.all(np.isfinite(command)):
-                command = None
-            else:
-                command = np.clip(command, -1.0, 1.0)
+        command = sanitized_command(command)
         try:
             return self.process_gray(gray, float(stamp), command, rates)
         except Exception as error:  # noqa: BLE001 - a frame must never take the node down
