@@ -403,13 +403,10 @@ class Shield:
                                                             pc[0].steps_left))  # fmt: skip
                 # only plans whose own next command is the one sent stay valid
                 self._plans = [p for p, c in usable if np.array_equal(c, command)]
-                index = plan.advance()
+                index, boxes = self._advance(plan)
                 for other in self._plans:
                     if other is not plan:
                         other.advance()
-                horizon = self.settings.horizon_steps
-                boxes = Check(True, "committed plan", plan.lower[index - 1 : index - 1 + horizon],
-                              plan.upper[index - 1 : index - 1 + horizon])  # fmt: skip
                 reason = f"{reason}; continuing the plan {plan.name} at its step {index}"
                 return self._finish(
                     inp, started, verdict, reason, command, f"plan:{plan.name}", boxes,
@@ -428,14 +425,19 @@ class Shield:
         if held is None:
             return self._finish(inp, started, "fail_closed", f"{problem}: neutral", NEUTRAL,
                                 "neutral_unverified", _UNVERIFIED)  # fmt: skip
-        step = held.advance()
+        step, check = self._advance(held)
         self._plans = [held]
-        horizon = self.settings.horizon_steps
-        check = Check(True, "committed plan", held.lower[step - 1 : step - 1 + horizon],
-                      held.upper[step - 1 : step - 1 + horizon])  # fmt: skip
         reason = f"{problem}; continuing the held plan {held.name} at its step {step}"
         return self._finish(inp, started, "fail_closed", reason, held.command,
                             f"plan:{held.name}", check, keep_plan=True)  # fmt: skip
+
+    def _advance(self, plan: Plan) -> tuple[int, Check]:
+        """Take the plan's next step: its index (2..P) and the proof's boxes from it on (up to
+        the horizon), as this decision's check."""
+        step = plan.advance()
+        horizon = self.settings.horizon_steps
+        return step, Check(True, "committed plan", plan.lower[step - 1 : step - 1 + horizon],
+                           plan.upper[step - 1 : step - 1 + horizon])  # fmt: skip
 
     def _keeps_acting(self, name: str, command: np.ndarray | str) -> np.ndarray | str:
         """The plan's next command if it is the one acting now, else why it cannot go on."""
@@ -510,11 +512,8 @@ class Shield:
             self._plans = []
             held = self._held_plan_keeping_command(self._plans_before)
             if held is not None:
-                step = held.advance()
+                step, outcome = self._advance(held)
                 self._plans, keep_plan = [held], True
-                horizon = self.settings.horizon_steps
-                outcome = Check(True, "committed plan", held.lower[step - 1 : step - 1 + horizon],
-                                held.upper[step - 1 : step - 1 + horizon])  # fmt: skip
                 command, fallback = held.command, f"plan:{held.name}"
                 reason = f"{reason}; continuing the held plan {held.name} at its step {step}"
             else:
