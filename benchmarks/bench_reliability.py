@@ -34,6 +34,19 @@ import numpy as np
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
+def _timing_table(out: dict) -> list[str]:
+    """The paper's computing-time table: mean / variance / max / min seconds per mode."""
+    lines = ["| seconds | POLAR | 3-case (ours) |", "|---|---|---|"]
+    for name, fn in (
+        ("Mean", statistics.mean),
+        ("Var", statistics.pvariance),
+        ("Max", max),
+        ("Min", min),
+    ):
+        lines.append(f"| {name} | {fn(out['polar']):.4g} | {fn(out['optimized']):.4g} |")
+    return lines
+
+
 def _engine_mtimes() -> dict[str, float]:
     root = Path(__file__).resolve().parents[1] / "shield" / "runtime"
     return {p.name: p.stat().st_mtime for p in sorted(root.glob("*.py"))}
@@ -114,16 +127,8 @@ def _affine_time_table(n: int, steps: int) -> tuple[list[str], dict]:
         f"{_radius()}, up to {steps} steps: a cell stops when its whole box is docked or a step"
         " is not proven; 1 process)",
         "",
-        "| seconds | POLAR | 3-case (ours) |",
-        "|---|---|---|",
+        *_timing_table(out),
     ]
-    for name, fn in (
-        ("Mean", statistics.mean),
-        ("Var", statistics.pvariance),
-        ("Max", max),
-        ("Min", min),
-    ):
-        lines.append(f"| {name} | {fn(out['polar']):.4g} | {fn(out['optimized']):.4g} |")
     for mode in ("polar", "optimized"):
         d = docked[mode]
         span = f", docked at steps {min(d)}-{max(d)} (median {int(np.median(d))})" if d else ""
@@ -167,16 +172,8 @@ def _time_table(n: int, steps: int) -> tuple[list[str], dict]:
         f"### Computing time per initial interval, Taylor-model engine ({n} intervals, "
         f"{steps} steps, 1 process)",
         "",
-        "| seconds | POLAR | 3-case (ours) |",
-        "|---|---|---|",
+        *_timing_table(out),
     ]
-    for name, fn in (
-        ("Mean", statistics.mean),
-        ("Var", statistics.pvariance),
-        ("Max", max),
-        ("Min", min),
-    ):
-        lines.append(f"| {name} | {fn(out['polar']):.4g} | {fn(out['optimized']):.4g} |")
     for mode in ("polar", "optimized"):
         counts = {v: widths[mode][1].count(v) for v in sorted(set(widths[mode][1]))}
         lines.append(f"\nVerdicts, {mode}: {counts}")
