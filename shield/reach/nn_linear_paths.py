@@ -30,6 +30,30 @@ def _identity(n: int) -> np.ndarray:
     return eye
 
 
+def _through_layers(
+    layers, symbolic: list[bool], models: nn_linear.LinearModels, settings: NetworkReachSettings
+) -> nn_linear.LinearModels:
+    """Each layer's affine map, then its activation's fit (symbolic[i]: the layer's fit
+    errors become symbols)."""
+    optimized = settings.mode == "optimized"
+    for layer, layer_symbolic in zip(layers, symbolic, strict=True):
+        models = nn_linear.linear_affine(layer, models)
+        if layer.activation != "affine":
+            b_lo, b_hi, finite = nn_linear.linear_bound(models)
+            models = nn_linear.linear_activation(
+                layer.activation,
+                models,
+                b_lo,
+                b_hi,
+                optimized,
+                layer_symbolic,
+                finite,
+                settings.symbol_cap,
+                settings.sampling_steps,
+            )
+    return models
+
+
 def bounds_linear(
     network: Network, lo: np.ndarray, hi: np.ndarray, settings: NetworkReachSettings
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -39,7 +63,6 @@ def bounds_linear(
     flat_lo, flat_hi = lo.reshape(-1, n), hi.reshape(-1, n)
     out_lo = np.empty((flat_lo.shape[0], network.n_outputs))
     out_hi = np.empty_like(out_lo)
-    optimized = settings.mode == "optimized"
     eye = _identity(n)
     hidden = network.layers[:-1]
     # a remainder turned into a symbol helps only if two more affine maps mix it (the symbol
@@ -58,21 +81,7 @@ def bounds_linear(
         G[:, 0] = mid
         G[:, 1:] = rad[:, None, :] * eye
         models = nn_linear.LinearModels(G, np.zeros_like(mid))
-        for layer, layer_symbolic in zip(hidden, symbolic, strict=True):
-            models = nn_linear.linear_affine(layer, models)
-            if layer.activation != "affine":
-                b_lo, b_hi, finite = nn_linear.linear_bound(models)
-                models = nn_linear.linear_activation(
-                    layer.activation,
-                    models,
-                    b_lo,
-                    b_hi,
-                    optimized,
-                    layer_symbolic,
-                    finite,
-                    settings.symbol_cap,
-                    settings.sampling_steps,
-                )
+        models = _through_layers(hidden, symbolic, models, settings)
         last = network.layers[-1]
         b_lo, b_hi, _ = nn_linear.linear_bound(nn_linear.linear_affine(last, models))
         out_lo[chunk], out_hi[chunk] = interval_activation(last.activation, b_lo, b_hi)
@@ -96,22 +105,8 @@ def propagate_linear(
     G[:, 0] += rem_mid.reshape(G.shape[0], G.shape[2])
     rem_rad = rounding.add_up(rem_rad, rounding.single_op_error(np.abs(G[:, 0]), 1))
     models = nn_linear.LinearModels(G, rem_rad)
-    optimized = settings.mode == "optimized"
-    for layer in network.layers:
-        models = nn_linear.linear_affine(layer, models)
-        if layer.activation != "affine":
-            b_lo, b_hi, finite = nn_linear.linear_bound(models)
-            models = nn_linear.linear_activation(
-                layer.activation,
-                models,
-                b_lo,
-                b_hi,
-                optimized,
-                settings.symbolic,
-                finite,
-                settings.symbol_cap,
-                settings.sampling_steps,
-            )
+    symbolic = [settings.symbolic] * len(network.layers)
+    models = _through_layers(network.layers, symbolic, models, settings)
     models = nn_linear.densify(models)
     out_batch = batch[:-1] + (network.n_outputs,)
     data = np.ascontiguousarray(models.G.transpose(0, 2, 1)).reshape(
