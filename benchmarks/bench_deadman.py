@@ -1,0 +1,162 @@
+"""What the dead-man does to a docking vehicle: is neutral thrust safe once a node dies?
+
+`python -m benchmarks deadman [--missions K] [--seed S] [--hold-s 0.3] [--coast-s 15]` writes
+benchmarks/results/deadman.md.
+
+The shield, in-process as in bench_shield_loop, flies K docking missions from the operational
+profile with perception-like intervals. Every true state along them is a moment at which a
+node could die. From each, the plant (RK4, the shield's model) is flown with the command last
+sent held for the driver's dead-man timeout and then neutral thrust for `coast_s`, as the
+driver does when approved commands stop (drivers/command_gate.py). Outcomes: the body touches
+the cage (collision), docks, or neither. Two modes of ArduSub are compared:
+
+- MANUAL (the shipped mission mode): neutral means no thrust; the vehicle is 2 N positively
+  buoyant (configs/bluerov2.toml) and rises.
+- depth hold, idealised: the same with the net buoyancy set to 0, standing in for ALT_HOLD's
+  depth controller holding the depth at zero pilot input (the SITL stub's PD loop is not
+  modelled here: the figure is what perfect depth hold would give).
+
+Contacts are split by where the vehicle was when the node died (the body's front along x,
+against the opening at x = 0) and report the speed at contact.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import platform
+import sys
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.bench_shield_loop import MEAN_OFFSET_FRACTION, PERCEPTION_HALF_WIDTHS
+
+RESULTS = Path(__file__).resolve().parent / "results" / "deadman.md"
+CONTROL_PERIOD_S = 0.1
+# Where the vehicle is when the node dies, by the body's front x [m] (opening at x = 0).
+REGIONS = (("approach, front x < -0.3 m", -np.inf, -0.3), ("at the opening", -0.3, 0.05),
+           ("inside, front x >= 0.05 m", 0.05, np.inf))  # fmt: skip
+
+
+def shielded_states(missions: int, seed: int, steps: int):
+    """True states (M, 8) and sent commands (M, 4) along `missions` shielded missions, and
+    the missions' outcomes."""
+    from bus.messages import Command, StateEstimate
+    from policy.actor import load_actor
+    from shield.plant import load_cage, load_profile, load_vehicle
+    from shield.plant.geometry import body_collides, is_docked
+    from shield.plant.simulate import MATH_OPS, rk4_period
+    from shield.runtime.decision import DecisionInput, Shield
+    from shield.runtime.settings import load_shield_settings
+
+    params, cage, actor, profile = load_vehicle(), load_cage(), load_actor(), load_profile()
+    settings = dataclasses.replace(load_shield_settings(), deadline_ms=1e9)
+    rng = np.random.default_rng(seed)
+    states, commands, outcomes = [], [], []
+    half = PERCEPTION_HALF_WIDTHS
+    for start in profile.sample(rng, missions):
+        shield = Shield(settings, params=params, cage=cage)
+        state, outcome = np.array(start, dtype=float), "timeout"
+        for k in range(steps):
+            now = k * CONTROL_PERIOD_S
+            mean = state + rng.uniform(-1.0, 1.0, 8) * half * MEAN_OFFSET_FRACTION
+            estimate = StateEstimate.around(mean, half, stamp=now, seq=k)
+            proposal = Command.from_values(actor.act(mean), stamp=now, seq=k, source="policy")
+            sent = list(shield.decide(DecisionInput(estimate, proposal, now)).sent.as_tuple())
+            states.append(state.copy())
+            commands.append(sent)
+            state = np.array(rk4_period(list(state), sent, params, CONTROL_PERIOD_S, 5, MATH_OPS))
+            if body_collides(state[None], cage)[0]:
+                outcome = "collision"
+                break
+            if is_docked(state[None], cage)[0]:
+                outcome = "docked"
+                break
+        outcomes.append(outcome)
+    return np.array(states), np.array(commands), outcomes, params, cage
+
+
+def dead_man_outcomes(states, commands, params, cage, hold_s: float, coast_s: float):
+    """Fly every state with its command held `hold_s`, then neutral for `coast_s`."""
+    from shield.plant.simulate import simulate
+
+    hold_periods = int(round(hold_s / CONTROL_PERIOD_S))
+    periods = hold_periods + int(round(coast_s / CONTROL_PERIOD_S))
+    period = {"k": 0}
+
+    def dead_man(batch: np.ndarray) -> np.ndarray:
+        k = period["k"]
+        period["k"] += 1
+        return commands if k < hold_periods else np.zeros((len(batch), 4))
+
+    result = simulate(states, dead_man, periods, params, cage=cage, record=True)
+    index = np.arange(len(states))
+    contact_step = np.clip(result.collision_step, 0, periods)
+    contact_speed = np.linalg.norm(result.states[index, contact_step, 4:7], axis=1)
+    return result.collided, result.docked, contact_speed
+
+
+def _table(states, collided, docked, speed, cage) -> list[str]:
+    front_x = states[:, 0] + float(cage.body_half_extents[0])
+    rows = []
+    for name, lo, hi in (("all states", -np.inf, np.inf), *REGIONS):
+        mask = (front_x >= lo) & (front_x < hi)
+        n, hits = int(mask.sum()), int((collided & mask).sum())
+        speeds = speed[collided & mask]
+        speed_text = f"{np.median(speeds):.2f} / {speeds.max():.2f}" if hits else "-"
+        share = f"{100 * hits / n:.0f} %" if n else "-"
+        rows.append(f"| {name} | {n} | {hits} ({share}) | {int((docked & mask).sum())} | "
+                    f"{speed_text} |")  # fmt: skip
+    return rows
+
+
+def main() -> int:
+    import torch
+
+    torch.set_num_threads(1)
+    parser = argparse.ArgumentParser(prog="bench_deadman", description=__doc__)
+    parser.add_argument("--missions", type=int, default=4)
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--hold-s", type=float, default=0.3, help="the driver's dead-man timeout")
+    parser.add_argument("--coast-s", type=float, default=15.0)
+    parser.add_argument("--output", type=Path, default=RESULTS)
+    args = parser.parse_args(sys.argv[1:])
+    started = time.perf_counter()
+    states, commands, outcomes, params, cage = shielded_states(args.missions, args.seed, args.steps)
+    header = "| node dies | states | cage contact | docked | contact speed m/s median / max |"
+    lines = [
+        "# Dead-man: neutral thrust after a node dies (benchmarks/bench_deadman.py)",
+        "",
+        f"- Date: {datetime.now(UTC):%Y-%m-%d %H:%M} UTC; machine: {platform.machine()}, "
+        f"{os.cpu_count()} cores, Python {platform.python_version()}; shared with other work "
+        "(only outcomes are reported, no timings).",
+        f"- Command: `.venv/bin/python -m benchmarks deadman -- --missions {args.missions} "
+        f"--seed {args.seed} --hold-s {args.hold_s} --coast-s {args.coast_s}`; "
+        f"{time.perf_counter() - started:.0f} s for the missions.",
+        f"- Shielded missions (profile starts, perception-like intervals at scale 1.0): "
+        f"{', '.join(outcomes)}; {len(states)} states. From each: the command sent held "
+        f"{args.hold_s} s (dead-man timeout), then neutral for {args.coast_s} s.",
+        "",
+    ]
+    for mode, mode_params in (
+        ("MANUAL (shipped): neutral = no thrust, 2 N buoyant", params),
+        ("depth hold, idealised: net buoyancy 0", dataclasses.replace(params, net_buoyancy_n=0)),
+    ):
+        collided, docked, speed = dead_man_outcomes(
+            states, commands, mode_params, cage, args.hold_s, args.coast_s
+        )
+        lines += [f"## {mode}", "", header, "|---|---|---|---|---|",
+                  *_table(states, collided, docked, speed, cage), ""]  # fmt: skip
+    args.output.write_text("\n".join(lines))
+    print("\n".join(lines))
+    print(f"wrote {args.output}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
