@@ -100,6 +100,19 @@ def _option(argv: list[str], name: str, default: str) -> str:
     return argv[argv.index(name) + 1] if name in argv else default
 
 
+def _warm_up(shield, state: np.ndarray, proposal: np.ndarray) -> None:
+    """One untimed decision: the node's start-up work (imports, tracing the plant's jets,
+    ~50 ms once) is not a decision's latency; a node does it when it starts."""
+    from bus.messages import Command, StateEstimate
+    from shield.runtime.decision import DecisionInput
+
+    now = time.monotonic()
+    estimate = StateEstimate.around(state, HALF_WIDTHS, stamp=now, seq=0)
+    command = Command.from_values(proposal, stamp=now, seq=0, source="policy")
+    shield.decide(DecisionInput(estimate, command, now))
+    shield.reset()
+
+
 def _run(settings, states, proposals) -> dict:
     """Decide every (state, proposal); wall and CPU ms, verdict counts, the vetoes."""
     from bus.messages import Command, StateEstimate
@@ -107,6 +120,7 @@ def _run(settings, states, proposals) -> dict:
 
     shield = Shield(settings)
     wall, cpu, verdicts, vetoes, alarms = [], [], [], [], 0
+    _warm_up(shield, states[0], proposals[0])
     for state, proposal in zip(states, proposals, strict=True):
         shield.reset()  # unrelated inputs: no plan or engaged fallback carries over
         now = time.monotonic()
@@ -184,6 +198,8 @@ def main(argv: list[str] | None = None) -> int:
         "- inputs: states along 64 simulated docking runs of the shipped policy from the "
         "operational profile, before each run docks or collides; proposal = the policy's "
         "command at the interval centre",
+        "- one untimed warm-up decision before the timed ones: imports and tracing the plant's "
+        "jets (~50 ms) happen once when a node starts, not per decision",
         f"- reproduce: `OPENBLAS_NUM_THREADS=1 .venv/bin/python -m benchmarks.bench_shield "
         f"--decisions {count} --baseline-decisions {baseline}`",
         "",

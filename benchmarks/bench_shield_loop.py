@@ -11,6 +11,12 @@ the shield decides, and the plant (RK4, 5 substeps a period) moves under the com
 Missions start from the operational profile (configs/profile.toml), seeded. Outcome per
 mission: docked, collision or timeout (profile max_steps), with approvals, vetoes by reason,
 the time share of every command source and the decision times.
+
+Actuation as the driver does it (Actuator): with scheduled actuation (actuation_latency_s >
+0) each command starts acting at its apply_at plus a jitter inside switch_jitter_s, and the
+previous one acts until then; collisions are checked at every 20 ms substep, switches
+included. `--latency S` overrides actuation_latency_s (0: the proof's zero-latency model,
+commands acting at the decision).
 """
 
 from __future__ import annotations
@@ -38,6 +44,10 @@ MEAN_OFFSET_FRACTION = 0.8  # the mean sits within 0.8 half-widths of the truth
 # profile), where the bare policy on perception-like estimates hits the cage
 CLOSE_LO = np.array([-0.9, -0.35, -0.1, -0.6, 0.1, -0.2, -0.05, -0.2])
 CLOSE_HI = np.array([-0.5, 0.35, 0.1, 0.6, 0.6, 0.2, 0.05, 0.2])
+# a scheduled command switches at apply_at + a uniform draw within this fraction of the
+# shield's switch_jitter_s (inside the bound the proof assumes)
+JITTER_FRACTION = 0.8
+SUBSTEP_S = 0.02  # RK4 substep of the simulated vehicle; collisions are checked at each
 
 
 @dataclass
@@ -69,16 +79,62 @@ def command_source(decision) -> str:
     return decision.fallback or "?"
 
 
+class Actuator:
+    """When each sent command starts acting on the simulated vehicle, as the driver does it
+    (drivers/command_gate.py): a scheduled command (apply_at) at apply_at + a jitter drawn
+    inside +- JITTER_FRACTION x the shield's switch_jitter_s; one sent at once (apply_at
+    None) on arrival, within switch_jitter_s of its decision (zero latency: at the decision
+    itself, as the shield then assumes). A newer command replaces every scheduled one due at
+    or after its own instant; the previous command acts until a switch."""
+
+    def __init__(self, rng, jitter: float, scheduled: bool) -> None:
+        self.rng, self.jitter, self.scheduled = rng, jitter, scheduled
+        self.acting = np.zeros(4)  # the vehicle starts under neutral (the shield is told so)
+        self.pending: list[tuple[float, np.ndarray]] = []
+
+    def send(self, command: np.ndarray, now: float, apply_at: float | None) -> None:
+        if apply_at is None:
+            start = now + (self.rng.uniform(0.0, self.jitter) if self.scheduled else 0.0)
+        else:
+            start = apply_at + self.rng.uniform(-1.0, 1.0) * JITTER_FRACTION * self.jitter
+        self.pending = [p for p in self.pending if p[0] < start] + [(start, command)]
+
+    def fly(self, state: np.ndarray, t0: float, t1: float, params, check) -> np.ndarray:
+        """Integrate [t0, t1] through the switches due in it; check(state) per substep."""
+        from shield.plant.simulate import MATH_OPS, rk4_period
+
+        t = t0
+        while True:
+            due = self.pending[0][0] if self.pending else np.inf
+            end = min(max(due, t), t1)
+            if end > t:
+                substeps = max(1, int(np.ceil((end - t) / SUBSTEP_S)))
+                state = np.array(rk4_period(list(state), list(self.acting), params, end - t,
+                                            substeps, MATH_OPS, on_substep=check))  # fmt: skip
+                t = end
+            if due <= t1:
+                self.acting = self.pending.pop(0)[1]
+                continue
+            return state
+
+
 def fly_mission(shield, actor, start, scale, rng, steps, params, cage) -> MissionResult:
     """Fly one mission from `start` (8,) with the shield deciding every period."""
     from bus.messages import Command, StateEstimate
     from shield.plant.geometry import body_collides, is_docked
-    from shield.plant.simulate import MATH_OPS, rk4_period
     from shield.runtime.decision import DecisionInput
 
     half = scale * PERCEPTION_HALF_WIDTHS
     state = np.asarray(start, dtype=float).copy()
     result = MissionResult("timeout", steps, state)
+    actuator = Actuator(rng, shield.settings.switch_jitter_s, shield.scheduled)
+    shield.assume_acting(actuator.acting)
+    collided = []
+
+    def check(s: list[float]) -> None:  # between sampling instants too (every substep)
+        if not collided and body_collides(np.asarray(s)[None], cage)[0]:
+            collided.append(True)
+
     for k in range(steps):
         now = k * 0.1
         mean = state + rng.uniform(-1.0, 1.0, 8) * half * MEAN_OFFSET_FRACTION
@@ -94,9 +150,9 @@ def fly_mission(shield, actor, start, scale, rng, steps, params, cage) -> Missio
             result.veto_reasons[reason_class(decision.reason)] += 1
         if decision.fallback == "neutral_unverified":
             result.unverified_neutral += 1
-        command = list(decision.sent.as_tuple())
-        state = np.array(rk4_period(list(state), command, params, 0.1, 5, MATH_OPS))
-        if body_collides(state[None], cage)[0]:
+        actuator.send(np.array(decision.sent.as_tuple()), now, decision.sent.apply_at)
+        state = actuator.fly(state, now, now + 0.1, params, check)
+        if collided:
             result.outcome, result.steps = "collision", k + 1
             break
         if is_docked(state[None], cage)[0]:
@@ -196,6 +252,11 @@ def main() -> int:
         help="also fly this many missions from the close box (CLOSE_LO/HI)",
     )
     parser.add_argument("--plan-steps", type=int, default=None, help="override plan_steps")
+    parser.add_argument("--latency", type=float, default=None,
+                        help="override actuation_latency_s (0 = off)")  # fmt: skip
+    parser.add_argument("--jitter", type=float, default=None, help="override switch_jitter_s")
+    parser.add_argument("--hysteresis", type=int, default=None,
+                        help="override hysteresis_steps (scheduled actuation)")  # fmt: skip
     parser.add_argument("--output", type=Path, default=RESULTS)
     args = parser.parse_args(sys.argv[1:])
     from shield.runtime.settings import load_shield_settings
@@ -204,6 +265,12 @@ def main() -> int:
     settings = dataclasses.replace(load_shield_settings(), deadline_ms=1e9)
     if args.plan_steps is not None:
         settings = dataclasses.replace(settings, plan_steps=args.plan_steps)
+    if args.latency is not None:
+        settings = dataclasses.replace(settings, actuation_latency_s=args.latency)
+    if args.jitter is not None:
+        settings = dataclasses.replace(settings, switch_jitter_s=args.jitter)
+    if args.hysteresis is not None:
+        settings = dataclasses.replace(settings, hysteresis_steps=args.hysteresis)
     rows, details = [], []
     started = time.perf_counter()
     cpu_started = time.process_time()
@@ -235,11 +302,16 @@ def main() -> int:
         f"--missions {args.missions} --scales {args.scales} --seed {args.seed}"
         f"{' --no-shield-baseline' if args.no_shield_baseline else ''}"
         f"{f' --close-missions {args.close_missions}' if args.close_missions else ''}"
-        f"{'' if args.plan_steps is None else f' --plan-steps {args.plan_steps}'}`; "
+        f"{'' if args.plan_steps is None else f' --plan-steps {args.plan_steps}'}"
+        f"{'' if args.latency is None else f' --latency {args.latency}'}"
+        f"{'' if args.jitter is None else f' --jitter {args.jitter}'}"
+        f"{'' if args.hysteresis is None else f' --hysteresis {args.hysteresis}'}`; "
         f"wall {wall:.0f} s, CPU {cpu:.0f} s.",
         f"- Estimate: truth +- scale x {PERCEPTION_HALF_WIDTHS.tolist()}, mean within "
         f"{MEAN_OFFSET_FRACTION} half-widths of the truth; the actor proposes for the mean; "
-        "configs/shield.toml as shipped, no deadline (behaviour, not timing).",
+        f"configs/shield.toml as shipped, no deadline (behaviour, not timing); actuation "
+        f"latency {settings.actuation_latency_s} s, switch jitter {settings.switch_jitter_s} s "
+        f"(switches drawn within {JITTER_FRACTION} of it).",
         "",
         "| run | missions | docked | collisions | timeouts | dock steps | approvals | "
         "unverified neutral | command time share | decision CPU ms p50 / p99 | wall ms p50 / p99 |",
@@ -249,7 +321,12 @@ def main() -> int:
         *details,
         "",
     ]
-    args.output.write_text("\n".join(lines))
+    # keep the hand-written sections ("## ..." headings) of an existing results file
+    kept = ""
+    if args.output.exists():
+        old = args.output.read_text()
+        kept = old[old.index("\n## ") :] if "\n## " in old else ""
+    args.output.write_text("\n".join(lines) + kept)
     print(f"wrote {args.output}")
     return 0
 

@@ -57,8 +57,8 @@ def _seq():  # noqa: ANN202 - returns a dataclasses.Field
     return bounded(0, 2**63 - 1)
 
 
-def _non_negative():  # noqa: ANN202
-    return bounded(0.0, float("inf"))
+def _non_negative(**kwargs):  # noqa: ANN202
+    return bounded(0.0, float("inf"), **kwargs)
 
 
 def _unit():  # noqa: ANN202
@@ -145,6 +145,10 @@ class Command:
     """A thrust command in the body frame, each component in [-1, 1] (CONTRACTS.md 1).
 
     source: who made it, e.g. "policy", "shield", "fallback:neutral", "driver:deadman".
+    apply_at: when the command is to start acting [monotonic s, the clock of `stamp`]: the
+    driver holds it until then and sends it at that instant (the shield's proof assumes the
+    previous command acts until apply_at; drivers/command_gate.py). None (the default, and
+    what a payload without the field decodes to): act at once, on arrival.
     """
 
     stamp: float
@@ -154,19 +158,35 @@ class Command:
     heave: float = _unit()
     yaw: float = _unit()
     source: str = ""
+    apply_at: float | None = _non_negative(default=None)
 
     def as_tuple(self) -> tuple[float, float, float, float]:
         """(surge, sway, heave, yaw)."""
         return (self.surge, self.sway, self.heave, self.yaw)
 
     @classmethod
-    def from_values(cls, values: object, *, stamp: float, seq: int, source: str) -> Command:
+    def from_values(
+        cls,
+        values: object,
+        *,
+        stamp: float,
+        seq: int,
+        source: str,
+        apply_at: float | None = None,
+    ) -> Command:
         """From 4 numbers (surge, sway, heave, yaw), e.g. an actor's output array."""
         items = list(values.tolist() if hasattr(values, "tolist") else values)  # type: ignore[attr-defined]
         _require(len(items) == N_COMMANDS, "bad_shape", "values", f"need 4, got {len(items)}")
         surge, sway, heave, yaw = items
         return cls(
-            stamp=stamp, seq=seq, surge=surge, sway=sway, heave=heave, yaw=yaw, source=source
+            stamp=stamp,
+            seq=seq,
+            surge=surge,
+            sway=sway,
+            heave=heave,
+            yaw=yaw,
+            source=source,
+            apply_at=apply_at,
         )
 
     @classmethod

@@ -6,6 +6,15 @@ submit_command, link_up, wait_heartbeat, telemetry, stats. A backend subclasses 
 decoded telemetry to `_store`, calls `_check_link` from its loop, records each
 MANUAL_CONTROL it sends with `_record_sent`, and implements `_send_manual_control(now)` (used
 to forward a fresh command at once) and `_describe_link()` (for error messages).
+
+Scheduled commands (Command.apply_at): the gate holds them (drivers/command_gate.py) and a
+timer thread sends a MANUAL_CONTROL at exactly the instant the next one is due, not at the
+next periodic tick (up to 1 / control_rate_hz later), so the switch reaches the vehicle
+within the timer's wake-up jitter plus the link of apply_at; stats() reports the largest
+wake-up lateness seen (`schedule_max_late_s`; `schedule_late_sends` counts wake-ups later
+than the late tolerance), which the shield's switch_jitter_s must cover together with the
+link and the autopilot's input loop (a periodic tick after apply_at sends it too, whichever
+comes first).
 """
 
 from __future__ import annotations
@@ -15,7 +24,7 @@ import threading
 import time
 from typing import Any, Self
 
-from drivers.command_gate import CommandGate, GateOutput
+from drivers.command_gate import CommandGate, GateOutput, ScheduleSettings
 from drivers.manual_control import ManualControl
 from drivers.mavlink_driver import DriverError, DriverSettings
 from drivers.telemetry import (
@@ -55,7 +64,13 @@ class DriverCore:
             "deadman_neutral": True,
             "last_neutral_reason": None,
             "last_link_error": None,
+            "scheduled_sends": 0,
+            "schedule_max_late_s": 0.0,
+            "schedule_late_sends": 0,
         }
+        self._timer_lock = threading.Lock()
+        self._timer: threading.Timer | None = None
+        self._timer_due: float | None = None
 
     # -- to be provided by the backend -----------------------------------------------------
 
@@ -83,18 +98,72 @@ class DriverCore:
     def __exit__(self, *exc: object) -> None:
         self.stop()
 
+    def configure_schedule(self, schedule: ScheduleSettings) -> None:
+        """Late tolerance and look-ahead of scheduled commands (configs/driver.toml)."""
+        self.gate.schedule = schedule
+
     def submit_command(
-        self, surge: float, sway: float, heave: float, yaw: float, stamp: float | None = None
+        self,
+        surge: float,
+        sway: float,
+        heave: float,
+        yaw: float,
+        stamp: float | None = None,
+        apply_at: float | None = None,
     ) -> str | None:
+        """Offer an approved command (stamp None: now); apply_at: when it starts acting
+        (None: at once). Returns None if taken, else the rejection reason (neutral)."""
         now = time.monotonic()
-        reason = self.gate.submit(surge, sway, heave, yaw, now if stamp is None else stamp, now)
+        reason = self.gate.submit(
+            surge, sway, heave, yaw, now if stamp is None else stamp, now, apply_at
+        )
         if reason is not None:
             _LOG.warning("rejected command (neutral instead): %s", reason)
+        else:
+            self._arm_schedule_timer()
         if self._can_send():
             # Forward at once (or neutral at once for a rejected command) instead of waiting
             # up to one control period; the periodic sends go on as well.
             self._send_manual_control(time.monotonic())
         return reason
+
+    # -- scheduled application -------------------------------------------------------------
+
+    def _arm_schedule_timer(self) -> None:
+        """Make sure a timer fires at the gate's next scheduled instant (one timer at a time;
+        it re-arms itself for the one after)."""
+        due = self.gate.next_due()
+        if due is None:
+            return
+        with self._timer_lock:
+            if self._timer is not None and self._timer_due == due:
+                return
+            if self._timer is not None:
+                self._timer.cancel()
+            timer = threading.Timer(max(0.0, due - time.monotonic()), self._on_due, args=(due,))
+            timer.daemon = True
+            self._timer, self._timer_due = timer, due
+            timer.start()
+
+    def _on_due(self, due: float) -> None:
+        """The timer: send the command that starts acting at `due` at that instant."""
+        # a timed wait never returns early by more than clock rounding; never send before
+        while (left := due - time.monotonic()) > 0:
+            time.sleep(left)
+        now = time.monotonic()
+        if self._can_send():
+            self._send_manual_control(now)
+            with self._state:
+                self._counters["scheduled_sends"] += 1
+                late = max(0.0, now - due)
+                if late > self._counters["schedule_max_late_s"]:
+                    self._counters["schedule_max_late_s"] = late
+                if late > self.gate.schedule.late_tolerance_s:  # outside what was assumed
+                    self._counters["schedule_late_sends"] += 1
+        with self._timer_lock:
+            if self._timer_due == due:
+                self._timer, self._timer_due = None, None
+        self._arm_schedule_timer()
 
     @property
     def link_up(self) -> bool:

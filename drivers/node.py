@@ -2,7 +2,8 @@
 
 `rovshield node driver --config configs/driver.toml`. It subscribes to the approved-command
 key only (the bus ACL lets only the shield put there), feeds each Command with its own stamp
-to the driver's dead-man gate, and publishes Telemetry on driver/telemetry at
+and scheduled instant (apply_at: the driver sends it at that instant; late -> rejected) to
+the driver's dead-man gate, and publishes Telemetry on driver/telemetry at
 `node.telemetry_rate_hz` (default 25 Hz) and its Health at 1 Hz (bus.node). Stale, missing or
 bad commands become neutral MANUAL_CONTROL (drivers/command_gate.py); health says "warn"
 while the vehicle link is down.
@@ -24,6 +25,7 @@ from typing import Any
 from bus import keys
 from bus.messages import Command, Telemetry
 from bus.node import NodeConfig, run_node
+from drivers.command_gate import load_schedule_settings
 from drivers.mavlink_driver import DriverError, load_driver_settings, make_driver
 from drivers.telemetry import TelemetrySnapshot, mode_number
 
@@ -98,6 +100,7 @@ def main(config: NodeConfig) -> int:
 
     try:
         settings = load_driver_settings(config.config_path or None)
+        schedule = load_schedule_settings(config.config_path or None)
         node_table = config.settings.get("node", {}) if config.settings else {}
         rate = float(node_table.get("telemetry_rate_hz", _DEFAULT_TELEMETRY_HZ))
         if not 0.5 <= rate <= 50.0:
@@ -112,11 +115,15 @@ def main(config: NodeConfig) -> int:
             )
     except (ValueError, TypeError) as err:  # shield.plant's ConfigError is a ValueError
         raise ConfigError(f"{config.config_path or 'configs/driver.toml'}: {err}") from err
-    with run_node(config) as node, make_driver(settings) as driver:
+    driver = make_driver(settings)
+    driver.configure_schedule(schedule)
+    with run_node(config) as node, driver:
 
         def on_command(received: Any) -> None:
             command: Command = received.message
-            reason = driver.submit_command(*command.as_tuple(), stamp=command.stamp)
+            reason = driver.submit_command(
+                *command.as_tuple(), stamp=command.stamp, apply_at=command.apply_at
+            )
             if reason is not None:
                 node.metrics["commands_rejected"] = float(driver.stats()["commands_rejected"])
 
@@ -133,7 +140,9 @@ def main(config: NodeConfig) -> int:
             stats = driver.stats()
             now = time.monotonic()
             telemetry.put(telemetry_message(driver.telemetry(), stats, now, telemetry.next_seq()))
-            for name in ("manual_control_sent", "manual_control_neutral", "link_losses"):
+            for name in ("manual_control_sent", "manual_control_neutral", "link_losses",
+                         "scheduled_sends", "schedule_max_late_s",
+                         "schedule_late_sends"):  # fmt: skip
                 node.metrics[name] = float(stats.get(name, 0) or 0)
             if not stats.get("link_up"):
                 node.set_status("warn", f"no vehicle link on {settings.connection}")

@@ -30,7 +30,7 @@ __all__ = [
     "POLL_S",
     "NodeCore",
     "RateBuffer",
-    "applied_command",
+    "AppliedCommands",
     "load_node_settings",
     "main",
     "to_message",
@@ -59,13 +59,41 @@ def load_node_settings(config_path: str):
     return load_perception(path, camera=load_camera(camera_path), marker=load_marker(cage_path))
 
 
-def applied_command(commands, now: float):
-    """The latest approved command as (4,) if it arrived within COMMAND_FRESH_S, else None
-    (unknown: the filter falls back to constant velocity)."""
-    got = commands.latest()
-    if got is None or now - got.received > COMMAND_FRESH_S:
+class AppliedCommands:
+    """Which approved command acts at a given instant, from the ones seen on the bus.
+
+    The driver sends a scheduled command at its apply_at and one without a schedule on
+    arrival (drivers/command_gate.py), so the command acting at t is the newest one whose
+    start (apply_at, or the arrival time) is <= t; none, or one that started more than
+    COMMAND_FRESH_S before t (the driver's dead-man may have gone neutral), is unknown (None).
+    """
+
+    def __init__(self, capacity: int = 8) -> None:
+        from collections import deque
+
+        self._starts: deque[tuple[float, tuple[float, float, float, float]]] = deque(
+            maxlen=capacity
+        )
+        self._last_received: float | None = None
+
+    def observe(self, got) -> None:
+        """Record `got` (a bus Received[Command] or None) if it is new."""
+        if got is None or got.received == self._last_received:
+            return
+        self._last_received = got.received
+        apply_at = getattr(got.message, "apply_at", None)
+        start = float(apply_at) if apply_at is not None else float(got.received)
+        # A newer schedule replaces what was to start at or after its own start.
+        while self._starts and self._starts[-1][0] >= start:
+            self._starts.pop()
+        self._starts.append((start, got.message.as_tuple()))
+
+    def at(self, t: float) -> tuple[float, float, float, float] | None:
+        """The command acting at monotonic time t, or None when unknown."""
+        for start, command in reversed(self._starts):
+            if start <= t:
+                return command if t - start <= COMMAND_FRESH_S else None
         return None
-    return got.message.as_tuple()
 
 
 class RateBuffer:
@@ -216,6 +244,7 @@ def main(config) -> int:
         missions = node.subscriber(keys.MISSION, MissionEvent)
         # The autopilot's gyro / DVL samples ([sensors]; perception.sensors).
         telemetry = node.subscriber(keys.DRIVER_TELEMETRY, Telemetry)
+        applied = AppliedCommands()
         last = {"mission": None, "frame": None, "telemetry": None}
 
         def fresh(name: str, subscriber):
@@ -231,11 +260,12 @@ def main(config) -> int:
             if mission is not None and mission.event == "start":
                 core.restart()
             now = time.monotonic()
+            applied.observe(commands.latest())
             published = core.step(
                 now,
                 frame=fresh("frame", frames),
                 telemetry=fresh("telemetry", telemetry),
-                command=applied_command(commands, now),
+                command=applied.at(now),
             )
             for estimate, stamp in published:
                 estimates.put(to_message(estimate, stamp, estimates.next_seq()))

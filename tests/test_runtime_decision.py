@@ -153,21 +153,22 @@ def test_passthrough_approves_unverified_but_still_fails_closed_on_stale_input(p
     assert stale.verdict == "fail_closed" and stale.sent.as_tuple() == (0.0, 0.0, 0.0, 0.0)
 
 
-def test_aged_box_contains_the_state_when_the_command_acts(policy) -> None:
-    """The aged interval holds the state at now + actuation latency, and the window every
-    state until then, for commands switching at any time among those that may act."""
+def test_aged_box_contains_the_state_now_for_an_older_estimate(policy) -> None:
+    """Zero actuation latency: an estimate stamped before `now` is aged to now, for commands
+    switching at any time among those that may act (recent ones, neutral, `candidates`);
+    the window holds every state until then. (Scheduled actuation: test_runtime_act_*.)"""
     from shield.plant.simulate import MATH_OPS, rk4_period
 
-    shield = Shield(_settings(actuation_latency_s=0.09), network=policy)
+    shield = Shield(_settings(), network=policy)
     now = time.monotonic()
     sent = shield.decide(DecisionInput(_estimate(FAR, now), _proposal([0.3, 0, 0, 0], now), now))
-    estimate = _estimate(FAR, now + 0.07)
-    candidate = np.array([0.6, -0.2, 0.1, 0.3])
     later = now + 0.1
+    estimate = _estimate(FAR, later - 0.07)
+    candidate = np.array([0.6, -0.2, 0.1, 0.3])
     aged = shield.aged_box(estimate, later, (candidate,))
     assert aged is not None
     commands = np.vstack([sent.sent.as_tuple(), np.zeros(4), candidate])
-    age = 0.03 + shield.settings.actuation_latency_s
+    age = 0.07
     rng = np.random.default_rng(2)
 
     def inside_window(s: list[float]) -> None:
@@ -235,26 +236,6 @@ def test_a_committed_plan_is_continued_only_for_the_periods_it_covers(policy) ->
         assert fallback.startswith("plan:") and verified
         assert command == pytest.approx(plan_command)
     assert sent[covered] == ("neutral_unverified", (0.0, 0.0, 0.0, 0.0), False)
-
-
-def test_a_plan_that_would_switch_commands_is_not_continued(policy) -> None:
-    """Under actuation latency the switch to a plan's later command could come up to the
-    latency early, which the plan's proof did not assume: such a plan does not go on."""
-    shield = Shield(_settings(actuation_latency_s=0.09), network=policy)
-    now = time.monotonic()
-    first = shield.decide(DecisionInput(_estimate(FAR, now), _proposal([0.3, 0, 0, 0], now), now))
-    assert first.verdict == "approve" and shield._plans
-    assert all(
-        not np.array_equal(p.command, [0.3, 0, 0, 0])
-        for p in shield._plans
-        if p.command is not None
-    )
-    wide = np.array([1.9, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0])
-    t = now + 0.1
-    decision = shield.decide(
-        DecisionInput(_estimate(FAR, t, half=wide), _proposal([0.3, 0, 0, 0], t), t)
-    )
-    assert decision.fallback == "neutral_unverified" and not decision.verified
 
 
 def test_an_overrun_continues_a_held_plan_that_keeps_the_acting_command(policy) -> None:

@@ -67,3 +67,18 @@ def test_a_committed_plan_never_runs_out_into_unverified_neutral_at_perception_w
     assert result.outcome != "collision"
     assert result.unverified_neutral == 0, result.veto_reasons
     assert result.verdicts["veto"] > 0
+
+
+def test_with_scheduled_actuation_a_mission_docks_with_every_switch_jittered(world) -> None:
+    """Latency covered by the proof (actuation_latency_s 0.09, switches within +- 10 ms of
+    their instants, bench_shield_loop.Actuator): at half perception widths a profile mission
+    still docks, every command verified or a live held plan, none colliding."""
+    settings, params, cage, actor = world
+    scheduled = dataclasses.replace(settings, actuation_latency_s=0.09, switch_jitter_s=0.01)
+    start = load_profile().sample(np.random.default_rng(3))
+    shield = Shield(scheduled, params=params, cage=cage)
+    result = fly_mission(shield, actor, start, 0.5, np.random.default_rng(6), 120, params, cage)
+    assert result.outcome == "docked", (result.steps, result.sources)
+    assert result.unverified_neutral == 0
+    assert not any(name.startswith("plan:") and name.endswith(("realign", "align"))
+                   for name in result.sources)  # only held plans are continued  # fmt: skip

@@ -16,6 +16,13 @@ all five axes); or: a disk of radius min(a, b) - delta about the box centre (del
 diagonal of the box's (x, y) extent) lies inside the body's footprint for every state of the
 box; if it, with the z interval common to all states, overlaps a wall, every state collides.
 
+Before all that, a bounding-disk test (`_far_from_walls`): the body's (x, y) footprint lies in
+the disk of radius sqrt(a^2 + b^2) about its centre whatever the yaw, so a box whose (x, y)
+extent grown by that radius, or whose z extent grown by c, misses a wall is separated from
+it; a box separated so from every wall is safe without the yaw pieces (a sufficient
+condition: it only ever turns "unknown" into "safe", and it is much cheaper, so it runs first
+and the full test runs only on the rows it leaves open).
+
 Rounding: every bound is widened by ROUNDING_PAD (1e-9 m, or 1e-12 for sin/cos): the handful
 of float64 operations here on values of order 1 err by < 1e-15, so the padded bounds are
 outward. Verdicts are conservative, never optimistic.
@@ -96,7 +103,8 @@ def _half_coefficients(cage: CageGeometry) -> tuple[np.ndarray, np.ndarray, np.n
 
 
 def _psi_piece(lo: np.ndarray, hi: np.ndarray, plo, phi, cage: CageGeometry):
-    """For boxes with psi in [plo, phi]: (separated, touching), both bool (B, n_walls).
+    """For boxes with psi in [plo, phi]: (separated, touching()), bool (B, n_walls) and a
+    function computing the other bool (B, n_walls) from the same projections.
 
     separated: some axis separates the wall from the body for EVERY state (safe w.r.t. it);
     touching: NO axis separates for ANY state, so every state touches that wall.
@@ -123,9 +131,12 @@ def _psi_piece(lo: np.ndarray, hi: np.ndarray, plo, phi, cage: CageGeometry):
     # h = k_cos |cos| + k_sin |sin| + k_0, as (upper bound, lower bound)
     k_cos, k_sin, k_0 = _half_coefficients(cage)
     half_hi = k_cos * abs_hi[0][None, :, None] + k_sin * abs_hi[1][None, :, None] + k_0
-    half_lo = k_cos * abs_lo[0][None, :, None] + k_sin * abs_lo[1][None, :, None] + k_0
     separated = (_min_abs(proj_lo, proj_hi) > half_hi + pad).any(axis=0)
-    touching = (_max_abs(proj_lo, proj_hi) + pad < half_lo).all(axis=0)
+
+    def touching() -> np.ndarray:  # only needed where some box is not safe
+        half_lo = k_cos * abs_lo[0][None, :, None] + k_sin * abs_lo[1][None, :, None] + k_0
+        return (_max_abs(proj_lo, proj_hi) + pad < half_lo).all(axis=0)
+
     return separated, touching
 
 
@@ -158,6 +169,26 @@ def _all_collide(lo: np.ndarray, hi: np.ndarray, cage: CageGeometry) -> np.ndarr
 
 
 @functools.cache
+def _grown_walls(cage: CageGeometry) -> tuple[np.ndarray, np.ndarray]:
+    """Wall boxes (5, 3) lo, hi grown by the body's bounding disk radius (x, y) and half
+    height c (z), plus ROUNDING_PAD: a body centre outside one cannot touch that wall."""
+    a, b, c = cage.body_half_extents
+    centres, halves = _walls(cage)
+    grow = np.array([math.hypot(a, b), math.hypot(a, b), c]) + ROUNDING_PAD
+    lo, hi = centres - halves - grow, centres + halves + grow
+    lo.flags.writeable = hi.flags.writeable = False
+    return lo, hi
+
+
+def _far_from_walls(lo: np.ndarray, hi: np.ndarray, cage: CageGeometry) -> np.ndarray:
+    """bool (B,): no state of the box can touch any wall (the bounding-disk test)."""
+    wall_lo, wall_hi = _grown_walls(cage)
+    # per wall, some axis on which the centre box misses the grown wall box
+    apart = (lo[:, None, :3] > wall_hi[None]) | (hi[:, None, :3] < wall_lo[None])
+    return apart.any(axis=2).all(axis=1)
+
+
+@functools.cache
 def _split_edges(psi_splits: int) -> np.ndarray:
     return np.linspace(0.0, 1.0, psi_splits + 1)
 
@@ -176,6 +207,19 @@ def box_collision_verdicts(
         raise ValueError("box has lo > hi in some component")
     if psi_splits < 1:
         raise ValueError(f"psi_splits must be >= 1, got {psi_splits}")
+    far = _far_from_walls(lo, hi, cage)
+    if np.all(far):
+        return np.full(lo.shape[0], SAFE)
+    if np.any(far):  # the yaw-piece test only for the rows the disk test leaves open
+        verdict = np.full(lo.shape[0], SAFE)
+        near = np.nonzero(~far)[0]
+        verdict[near] = _piecewise_verdicts(lo[near], hi[near], cage, psi_splits)
+        return verdict
+    return _piecewise_verdicts(lo, hi, cage, psi_splits)
+
+
+def _piecewise_verdicts(lo: np.ndarray, hi: np.ndarray, cage: CageGeometry, psi_splits: int):
+    """The yaw-piece and inner-disk tests (module docstring) on checked boxes (B, 8)."""
     B = lo.shape[0]
     edges = _split_edges(psi_splits)
     width = (hi[:, 3] - lo[:, 3])[:, None]
@@ -193,8 +237,13 @@ def box_collision_verdicts(
     )
     n_walls = separated.shape[-1]
     # safe: every wall separated in every piece; unsafe: in every piece some wall touches
+    # (never both: a separating axis of a piece rules out touching on it)
     safe = np.all(separated.reshape(B, psi_splits * n_walls), axis=-1)
-    every_piece_touches = np.all(np.any(touching.reshape(B, psi_splits, n_walls), axis=-1), axis=-1)
+    if safe.all():
+        return np.full(B, SAFE)
+    every_piece_touches = np.all(
+        np.any(touching().reshape(B, psi_splits, n_walls), axis=-1), axis=-1
+    )
     verdict = np.where(safe, SAFE, UNKNOWN)
     verdict[every_piece_touches] = UNSAFE
     # the inner-disk test only where nothing is decided yet (a safe box, in which no state

@@ -45,6 +45,12 @@ __all__ = [
 ]
 
 
+def _clip(x, lo, hi) -> np.ndarray:
+    """np.clip(x, lo, hi) for lo <= hi (the same values, NaN included) in two cheap ufunc
+    calls (np.clip's dispatch costs several times more on the small arrays here)."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
 def _libm_error(values: np.ndarray) -> np.ndarray:
     """Upper bound of |true - computed| for a libm value (see rounding.libm_enclosure)."""
     lo, hi = rounding.libm_enclosure(values)
@@ -209,7 +215,7 @@ def absolute(a: Affine) -> Affine:
     positive, negative = lo >= 0.0, hi <= 0.0
     straddles = ~(positive | negative)
     safe_rho = np.where(straddles, rho, 1.0)
-    alpha = np.where(straddles, np.clip(m / safe_rho, -1.0, 1.0), np.where(positive, 1.0, -1.0))
+    alpha = np.where(straddles, _clip(m / safe_rho, -1.0, 1.0), np.where(positive, 1.0, -1.0))
     # |x| - alpha x is convex on [lo, hi], 0 at x = 0, largest at an end point
     top = np.maximum(
         rounding.mul_up(-lo, rounding.add_up(1.0, alpha)),
@@ -233,23 +239,32 @@ def clip_unit(a: Affine) -> Affine:
     inside = (lo >= -1.0) & (hi <= 1.0)
     if np.all(inside):
         return a
-    sat_lo, sat_hi = np.clip(lo, -1.0, 1.0), np.clip(hi, -1.0, 1.0)
+    sat_lo, sat_hi = _clip(lo, -1.0, 1.0), _clip(hi, -1.0, 1.0)
     span = np.where(hi > lo, hi - lo, 1.0)
     # any alpha gives a sound result (e is bounded for the alpha computed): keep it in [0, 1]
-    alpha = np.where(inside, 1.0, np.clip((sat_hi - sat_lo) / span, 0.0, 1.0))
-    points = np.stack([lo, hi, np.clip(-1.0, lo, hi), np.clip(1.0, lo, hi)])
-    sat_points = np.clip(points, -1.0, 1.0)
+    alpha = np.where(inside, 1.0, _clip((sat_hi - sat_lo) / span, 0.0, 1.0))
+    points = np.empty((4,) + lo.shape)
+    points[0], points[1] = lo, hi
+    points[2], points[3] = _clip(-1.0, lo, hi), _clip(1.0, lo, hi)
+    sat_points = _clip(points, -1.0, 1.0)
     # e(p) = sat(p) - alpha p, rounded outward at every point
     e_hi = rounding.sub_up(sat_points, rounding.mul_down(alpha, points)).max(axis=0)
     e_lo = -rounding.sub_up(rounding.mul_up(alpha, points), sat_points).max(axis=0)
     mid = 0.5 * (e_lo + e_hi)
     rad = np.maximum(rounding.sub_up(e_hi, mid), rounding.sub_up(mid, e_lo))
-    clipped = a * alpha + mid
-    clipped = Affine(clipped.c, clipped.g, rounding.add_up(clipped.r, rad))
+    # alpha a + mid in one pass: every generator one rounded product, the centre a product
+    # and a sum (two roundings: |alpha c| and |alpha c + mid| bound them)
+    scaled_c = a.c * alpha
+    c = scaled_c + mid
+    g = a.g * alpha[:, None]
+    error = rounding.single_op_error(
+        np.abs(scaled_c) + np.abs(c) + np.abs(g).sum(axis=-1), g.shape[-1] + 2
+    )
+    r = rounding.sum_up(rounding.mul_up(alpha, a.r), error, rad)
     return Affine(
-        np.where(inside, a.c, clipped.c),
-        np.where(inside[:, None], a.g, clipped.g),
-        np.where(inside, a.r, clipped.r),
+        np.where(inside, a.c, c),
+        np.where(inside[:, None], a.g, g),
+        np.where(inside, a.r, r),
     )
 
 

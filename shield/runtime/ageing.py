@@ -26,7 +26,7 @@ import numpy as np
 from shield.reach import rounding
 from shield.runtime import fast_step
 
-__all__ = ["AgedInterval", "age_interval"]
+__all__ = ["AgedInterval", "age_held", "age_interval", "age_intervals"]
 
 WIDEN = 0.1  # every guess F: the last image widened by 10 % (plus a tiny absolute epsilon)
 TRIES = 8
@@ -44,13 +44,14 @@ class AgedInterval:
 
 
 def _box_forms(lo: np.ndarray, hi: np.ndarray, first: int, width: int) -> fast_step.Forms:
-    """A box (k,) as forms of one row: mid + rad_i eps_(first + i) (layout of fast_step)."""
+    """Boxes (B, k) as forms of B rows: mid + rad_i eps_(first + i) (layout of fast_step:
+    c (k, B), g (k, B, width), r (k, B))."""
     mid = 0.5 * (lo + hi)
     rad = np.maximum(rounding.sub_up(hi, mid), rounding.sub_up(mid, lo))
-    k = lo.shape[0]
-    g = np.zeros((k, 1, width))
-    g[np.arange(k), 0, first + np.arange(k)] = rad
-    return mid[:, None], g, np.zeros((k, 1))
+    rows, k = lo.shape
+    g = np.zeros((k, rows, width))
+    g[np.arange(k), :, first + np.arange(k)] = rad.T
+    return mid.T.copy(), g, np.zeros((k, rows))
 
 
 def age_interval(
@@ -64,34 +65,101 @@ def age_interval(
     """Enclose the state `age` seconds [s] after it was in [lo, hi] (n,), for any commands
     in [command_lo, command_hi] (m,) acting meanwhile; None when no enclosure is proven
     (the age is too long for the speeds)."""
+    aged = age_intervals(
+        dynamics,
+        np.asarray(lo, dtype=float)[None],
+        np.asarray(hi, dtype=float)[None],
+        np.array([float(age)]),
+        np.asarray(command_lo, dtype=float)[None],
+        np.asarray(command_hi, dtype=float)[None],
+    )
+    return aged[0]
+
+
+def age_intervals(
+    dynamics: Any,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    ages: np.ndarray,
+    command_lo: np.ndarray,
+    command_hi: np.ndarray,
+) -> list[AgedInterval | None]:
+    """age_interval for B boxes at once: lo, hi (B, n), ages (B,) [s], command boxes (B, m);
+    one entry per row, None where no enclosure is proven."""
     lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
-    if age <= 0.0:
-        return AgedInterval(lo, hi, lo, hi)
-    n, m = lo.shape[0], np.asarray(command_lo).shape[0]
+    ages = np.asarray(ages, dtype=float)
+    rows, n = lo.shape
+    out: list[AgedInterval | None] = [None] * rows
+    moving = np.flatnonzero(ages > 0.0)
+    for b in np.flatnonzero(ages <= 0.0):
+        out[b] = AgedInterval(lo[b], hi[b], lo[b], hi[b])
+    if moving.size == 0:
+        return out
+    command_lo = np.asarray(command_lo, dtype=float)[moving]
+    command_hi = np.asarray(command_hi, dtype=float)[moving]
+    lo, hi, ages = lo[moving], hi[moving], ages[moving]
+    m = command_lo.shape[1]
     evaluator = fast_step.Evaluator(dynamics)
     x = _box_forms(lo, hi, 0, n + m)
-    u = _box_forms(np.asarray(command_lo, float), np.asarray(command_hi, float), n, n + m)
-    f_lo, f_hi = (b[:, 0] for b in fast_step.bounds(*evaluator.plain.stacked(*fast_step.cat(x, u))))
+    u = _box_forms(command_lo, command_hi, n, n + m)
+    f_lo, f_hi = fast_step.bounds(*evaluator.plain.stacked(*fast_step.cat(x, u)))
+    age_column = np.broadcast_to(ages, (n, ages.size))
+    pending = np.ones(ages.size, dtype=bool)
     with np.errstate(all="ignore"):  # an overflowing guess is simply not proven
         for _ in range(TRIES):
             slack = WIDEN * (f_hi - f_lo) + 1e-9 * (1.0 + np.abs(f_lo) + np.abs(f_hi))
             guess_lo, guess_hi = f_lo - slack, f_hi + slack
             # P = X0 + [0, T] F
-            offset_lo = np.minimum(0.0, rounding.mul_down(age, guess_lo))
-            offset_hi = np.maximum(0.0, rounding.mul_up(age, guess_hi))
-            enclosure = fast_step.plus_interval(x, offset_lo[:, None], offset_hi[:, None])
+            offset_lo = np.minimum(0.0, rounding.mul_down(age_column, guess_lo))
+            offset_hi = np.maximum(0.0, rounding.mul_up(age_column, guess_hi))
+            enclosure = fast_step.plus_interval(x, offset_lo, offset_hi)
             image = evaluator.plain.stacked(*fast_step.cat(enclosure, u))
-            image_lo, image_hi = (b[:, 0] for b in fast_step.bounds(*image))
-            if not (np.all(np.isfinite(image_lo)) and np.all(np.isfinite(image_hi))):
-                return None
-            if np.all(image_lo >= guess_lo) and np.all(image_hi <= guess_hi):
-                end = fast_step.added(x, fast_step.scaled(image, float(age)))
+            image_lo, image_hi = fast_step.bounds(*image)
+            finite = np.all(np.isfinite(image_lo) & np.isfinite(image_hi), axis=0)
+            proven = pending & finite & np.all((image_lo >= guess_lo) & (image_hi <= guess_hi),
+                                               axis=0)  # fmt: skip
+            if np.any(proven):
+                end = fast_step.added(x, fast_step.scaled(image, np.array(age_column)))
                 end_lo, end_hi = fast_step.bounds(*end)
                 window_lo, window_hi = fast_step.bounds(*enclosure)
                 # both enclose the end state: keep their intersection
                 end_lo, end_hi = np.maximum(end_lo, window_lo), np.minimum(end_hi, window_hi)
-                return AgedInterval(end_lo[:, 0], end_hi[:, 0], window_lo[:, 0], window_hi[:, 0])
+                for b in np.flatnonzero(proven):
+                    out[moving[b]] = AgedInterval(
+                        end_lo[:, b], end_hi[:, b], window_lo[:, b], window_hi[:, b]
+                    )
+            pending &= ~proven & finite
+            if not np.any(pending):
+                break
             # epsilon inflation: the next guess is the image itself, widened (a contraction
             # for short ages; the hull with the old guess would feed its own growth)
-            f_lo, f_hi = image_lo, image_hi
-    return None
+            f_lo = np.where(pending, image_lo, f_lo)
+            f_hi = np.where(pending, image_hi, f_hi)
+    return out
+
+
+HELD_ORDER = 3  # fast_step's order-3 validated step: within ~1 % of simulated widths at 0.09 s
+
+
+def age_held(
+    dynamics: Any, lo: np.ndarray, hi: np.ndarray, age: float, command: np.ndarray
+) -> AgedInterval | None:
+    """Like age_interval for ONE command held exactly over `age` [s]: fast_step's validated
+    Taylor step (its a-priori enclosure and integral remainder; much tighter than the
+    any-switching bound, which needs it for time-varying commands); None when not proven."""
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    if age <= 0.0:
+        return AgedInterval(lo, hi, lo, hi)
+    n = lo.shape[0]
+    command = np.asarray(command, dtype=float)
+    evaluator = fast_step.Evaluator(dynamics)
+    x = _box_forms(lo[None], hi[None], 0, n)
+    u = (command[:, None].copy(), np.zeros((command.size, 1, n)), np.zeros((command.size, 1)))
+    with np.errstate(all="ignore"):
+        end, box_lo, box_hi, ok, _ = fast_step.integrate_step(
+            evaluator, x, u, float(age), TRIES, None, HELD_ORDER, n
+        )
+        end_lo, end_hi = fast_step.bounds(*end)
+    if not (ok[0] and np.all(np.isfinite(box_lo)) and np.all(np.isfinite(box_hi))):
+        return None
+    return AgedInterval(end_lo[:, 0], end_hi[:, 0], box_lo[:, 0], box_hi[:, 0])

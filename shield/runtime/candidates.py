@@ -5,10 +5,17 @@ per fallback the proposal then that fallback (a backup plan) and the fallback fr
 per feedback fallback also its first command held ("<name>/held"). Fallback rows are verified
 for up to plan_steps steps; a row's Check reports how many steps were proven (plans.py).
 Functions take the Shield (settings, plant, network, collision hook, fast_settings).
+
+Under scheduled actuation (shield/runtime/actuation.py) each row starts from its RowStart:
+B*, the states over the switch window; a backup with a held tail is verified as that tail
+from B*_2 for plan_steps - 1 steps, after the proposal's step whose states (RowStart.step1)
+must be clear of the cage; backups onto a feedback law are not built (the shield commits
+held plans only).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,8 +25,8 @@ from shield.runtime.settings import FallbackCandidate
 
 NOISE_SLACK = 1e-6  # relative: feedback rows are verified for noise * (1 + NOISE_SLACK)
 
-__all__ = ["Row", "split_box", "candidate_rows", "row_groups", "verify_group", "verify_rows",
-           "check_candidates"]  # fmt: skip
+__all__ = ["Row", "RowStart", "split_box", "candidate_rows", "row_groups", "verify_group",
+           "verify_rows", "check_candidates"]  # fmt: skip
 
 
 def split_box(
@@ -53,7 +60,21 @@ class Row:
     steps: int
 
 
-def candidate_rows(shield, proposal: np.ndarray | None, mean: np.ndarray) -> list[Row]:
+@dataclass(frozen=True)
+class RowStart:
+    """Where a row is verified from (scheduled actuation): the box lo, hi (n,); a backup
+    verified as its held tail has step1_lo/hi (n,), the states over the proposal's step
+    before it (None otherwise). lo None: no start box was proven (the row is unverified)."""
+
+    lo: np.ndarray | None
+    hi: np.ndarray | None
+    step1_lo: np.ndarray | None = None
+    step1_hi: np.ndarray | None = None
+
+
+def candidate_rows(
+    shield, proposal: np.ndarray | None, mean: np.ndarray, held_backups_only: bool = False
+) -> list[Row]:
     """The rows of one decision: the proposal then the policy (N steps); per held
     fallback the proposal then it held (backup) and it held from step 1; per feedback
     fallback the proposal then its law (backup), its command for `mean` then its law,
@@ -69,7 +90,7 @@ def candidate_rows(shield, proposal: np.ndarray | None, mean: np.ndarray) -> lis
                 rows.append(Row(f.name, "backup", f, proposal, first, plan))
             rows.append(Row(f.name, "own", f, first, first, plan))
             continue
-        if proposal is not None:
+        if proposal is not None and not held_backups_only:
             rows.append(Row(f.name, "backup", f, proposal, None, plan))
         rows.append(Row(f.name, "own", f, first, None, plan))
         rows.append(Row(f"{f.name}/held", "own", f, first, first, plan))
@@ -116,33 +137,69 @@ def row_groups(shield, rows: list[Row]) -> list:
     return groups
 
 
-def verify_group(shield, network, noise, feedback, rows: list[Row], lo, hi) -> list[Check]:
-    """Verify one group's rows from the box (bisected along split_dims) in ONE batch."""
+def verify_group(
+    shield,
+    network,
+    noise,
+    feedback,
+    rows: list[Row],
+    lo,
+    hi,
+    starts: list[RowStart] | None = None,
+) -> list[Check]:
+    """Verify one group's rows from the box (bisected along split_dims) in ONE batch; with
+    `starts`, each row from its own box (a tail row: its held command from step 2 on)."""
     import inspect
 
     from shield.runtime.fast_reach import fast_reach
 
-    piece_lo, piece_hi = split_box(lo, hi, shield.settings.split_dims)
-    pieces = piece_lo.shape[0]
-    first = np.vstack([r.first for r in rows])
-    later = np.vstack([r.first if r.later is None else r.later for r in rows])
-    use_network = np.array([r.later is None and r.fallback is None for r in rows])
+    if starts is None:
+        starts = [RowStart(np.asarray(lo, float), np.asarray(hi, float))] * len(rows)
+    tails = [s.step1_lo is not None for s in starts]
+    usable = [k for k, s in enumerate(starts) if s.lo is not None and np.all(np.isfinite(s.lo))]
+    checks: list[Check] = [Check(False, "no start box proven for this command", NO_BOXES,
+                                 NO_BOXES)] * len(rows)  # fmt: skip
+    if not usable:
+        return checks
+    blocked = set()
+    for k in usable:  # a tail row: the states over the proposal's step must be clear first
+        if tails[k]:
+            code = shield.collision.hook.check_batch(starts[k].step1_lo[None],
+                                                     starts[k].step1_hi[None])[0]  # fmt: skip
+            if code != 0:
+                checks[k] = Check(False, "cage clearance not proven at step 1", NO_BOXES, NO_BOXES)
+                blocked.add(k)
+    usable = [k for k in usable if k not in blocked]
+    if not usable:
+        return checks
+    sub_rows = [rows[k] for k in usable]
+    pieces_lo, pieces_hi = [], []
+    for k in usable:
+        piece_lo, piece_hi = split_box(starts[k].lo, starts[k].hi, shield.settings.split_dims)
+        pieces_lo.append(piece_lo)
+        pieces_hi.append(piece_hi)
+    pieces = pieces_lo[0].shape[0]
+    # a tail row verifies its held command from step 2 on: held from its own step 1
+    first = np.vstack([r.later if tails[k] else r.first for k, r in zip(usable, sub_rows,
+                                                                         strict=True)])  # fmt: skip
+    later = np.vstack([r.first if r.later is None else r.later for r in sub_rows])
+    use_network = np.array([r.later is None and r.fallback is None for r in sub_rows])
     if feedback is None:  # a group of one law: the network is that law
-        use_network = np.array([r.later is None for r in rows])
-    target = np.array([r.steps for r in rows])
+        use_network = np.array([r.later is None for r in sub_rows])
+    target = np.array([r.steps - int(tails[k]) for k, r in zip(usable, sub_rows, strict=True)])
     steps = int(target.max())
     extra = {}
     if "row_steps" in inspect.signature(fast_reach).parameters:
         extra["row_steps"] = np.repeat(target, pieces)
     if feedback is not None:
-        extra["feedback"] = (np.repeat(feedback[0], pieces, axis=0),
-                             np.repeat(feedback[1], pieces, axis=0))  # fmt: skip
+        gain, offset = feedback[0][usable], feedback[1][usable]
+        extra["feedback"] = (np.repeat(gain, pieces, axis=0), np.repeat(offset, pieces, axis=0))
     try:
         result = fast_reach(
             shield.dynamics,
             network,
-            np.tile(piece_lo, (len(rows), 1)),
-            np.tile(piece_hi, (len(rows), 1)),
+            np.concatenate(pieces_lo),
+            np.concatenate(pieces_hi),
             np.repeat(first, pieces, axis=0),
             np.repeat(use_network, pieces),
             steps,
@@ -154,11 +211,12 @@ def verify_group(shield, network, noise, feedback, rows: list[Row], lo, hi) -> l
             **extra,
         )
     except (ArithmeticError, ValueError) as err:  # a failed enclosure proves nothing
-        return [Check(False, f"verification failed: {err}", NO_BOXES, NO_BOXES)] * len(rows)
+        for k in usable:
+            checks[k] = Check(False, f"verification failed: {err}", NO_BOXES, NO_BOXES)
+        return checks
     horizon = shield.settings.horizon_steps
-    checks = []
-    for k, row in enumerate(rows):
-        part = slice(k * pieces, (k + 1) * pieces)
+    for index, (k, row) in enumerate(zip(usable, sub_rows, strict=True)):
+        part = slice(index * pieces, (index + 1) * pieces)
         if row.later is not None:
             row_noise = None
         elif row.fallback is None or feedback is not None:
@@ -168,31 +226,41 @@ def verify_group(shield, network, noise, feedback, rows: list[Row], lo, hi) -> l
         done = result.steps_done[part]
         # a row that stopped unproven at step s is proven for steps 1..s-1
         proven_each = np.where(result.verified[part], done, done - 1)
-        proven = int(min(proven_each.min(), row.steps))
-        verified = proven >= horizon
+        proven = int(min(proven_each.min(), target[index]))
         failing = [r for r in result.reasons[part] if r]
+        shown = int(done.min())
+        period_lo = result.period_lower[part].min(axis=0)
+        period_hi = result.period_upper[part].max(axis=0)
+        if tails[k]:  # step 1 is the proposal's (its states checked above)
+            proven, shown = proven + 1, shown + 1
+            period_lo = np.vstack([starts[k].step1_lo[None], period_lo])
+            period_hi = np.vstack([starts[k].step1_hi[None], period_hi])
+        verified = proven >= horizon
         reason = "verified" if verified else (failing[0] if failing else "not proven")
-        shown = horizon if verified else int(done.min())
-        box = (result.period_lower[part, :shown].min(axis=0),
-               result.period_upper[part, :shown].max(axis=0))  # fmt: skip
-        plan_lo = result.period_lower[part, :proven].min(axis=0)
-        plan_hi = result.period_upper[part, :proven].max(axis=0)
-        checks.append(Check(verified, reason, box[0], box[1], proven, plan_lo, plan_hi, row_noise))
+        shown = horizon if verified else shown
+        checks[k] = Check(verified, reason, period_lo[:shown], period_hi[:shown], proven,
+                          period_lo[:proven], period_hi[:proven], row_noise)  # fmt: skip
     return checks
 
 
 def verify_rows(
-    shield, lo: np.ndarray, hi: np.ndarray, proposal: np.ndarray | None, mean=None
+    shield,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    proposal: np.ndarray | None,
+    mean=None,
+    start_of: Callable[[Row], RowStart] | None = None,
 ) -> list[tuple[Row, Check]]:
-    """Every candidate row of the decision (candidate_rows) with its check."""
+    """Every candidate row of the decision (candidate_rows) with its check; with
+    `start_of` (scheduled actuation) each row from its own start box, held backups only."""
     mean = 0.5 * (np.asarray(lo) + np.asarray(hi)) if mean is None else np.asarray(mean)
     proposal = None if proposal is None else np.asarray(proposal, dtype=float)
+    rows = candidate_rows(shield, proposal, mean, held_backups_only=start_of is not None)
     checked = []
-    for network, noise, feedback, rows in row_groups(
-        shield, candidate_rows(shield, proposal, mean)
-    ):
-        checks = verify_group(shield, network, noise, feedback, rows, lo, hi)
-        checked += list(zip(rows, checks, strict=True))
+    for network, noise, feedback, group in row_groups(shield, rows):
+        starts = None if start_of is None else [start_of(r) for r in group]
+        checks = verify_group(shield, network, noise, feedback, group, lo, hi, starts)
+        checked += list(zip(group, checks, strict=True))
     return checked
 
 

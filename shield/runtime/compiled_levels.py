@@ -26,6 +26,16 @@ per-operation bound only at the 1e-15 relative level (tests/test_runtime_fast_le
 Layout: node forms G (N, B, W + 1) (column 0 the centre, then the W generators) and RM
 (N, 2, B) (remainder r, then the magnitude mag >= |c| + sum |g| + r, which bounds the
 rounding of later combinations).
+
+Fewer numpy calls (decision latency, issue 7), with the same bounds up to rounding terms:
+- a combination's remainder |A| r + (|A| mag + |const|) factor + |E| mag + const_err is ONE
+  matrix product of a matrix fixed per generator count (the factors multiplied in once at
+  trace time, rounded upward; exact zeros kept zero) with the nodes' (r, mag) pairs, plus
+  a constant, inflated once;
+- sums of magnitudes over the generator axis are matrix-vector products (abs_total), whose
+  summation order, like any, is covered by the inflation that follows each of them;
+- a product's magnitude needs no pass over its generators: sum |g| <= (1 + U)^2 (|cb|
+  rho_a + |ca| rho_b) + W ETA, which the coefficient-error term already computes.
 """
 
 from __future__ import annotations
@@ -35,9 +45,30 @@ from functools import cache
 import numpy as np
 
 from shield.reach import rounding
-from shield.reach.affine_form import _libm_error
+from shield.reach.affine_form import _clip, _libm_error
 
 KINDS = ("mul", "trig", "ss", "abs", "sign")
+
+
+@cache
+def _ones(width: int) -> np.ndarray:
+    ones = np.ones(width)
+    ones.flags.writeable = False
+    return ones
+
+
+def abs_total(x: np.ndarray) -> np.ndarray:
+    """sum |x| over the last axis as ONE matrix-vector product (several times faster than
+    .sum(axis=-1) on short rows). Its rounding, like any order of the sum (rounding's
+    model), is covered by the inflate_nonneg that every caller applies."""
+    width = x.shape[-1]
+    return (np.abs(x).reshape(-1, width) @ _ones(width)).reshape(x.shape[:-1])
+
+
+def abs_sum_up(x: np.ndarray) -> np.ndarray:
+    """Upper bound of sum |x| over the last axis: rounding.abs_sum_up's bound (any order of
+    the sum is covered), computed by abs_total."""
+    return rounding.inflate_nonneg(abs_total(x), x.shape[-1])
 
 
 class Combination:
@@ -59,31 +90,46 @@ class Combination:
         self.const_err = np.asarray(const_err, dtype=float)[:, None]
         self.abs_const = np.abs(self.const)
         self.has_const = bool(np.any(self.const != 0) or np.any(self.const_err != 0))
+        self._matrices: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def _remainder_matrix(self, width1: int) -> tuple[np.ndarray, np.ndarray]:
+        """(M (rows, 2 used), const (rows, 1)) such that M @ RM[used] (r and mag interleaved,
+        as RM's (used, 2, B) layout reshapes) + const is, before its own rounding, an upper
+        bound of the rows' remainder: |A| r + (|A| mag + |const|) factor + underflow + |E| mag
+        + const_err (apply()'s expression, with the constant factors multiplied in once,
+        rounded upward)."""
+        cached = self._matrices.get(width1)
+        if cached is None:
+            factor, underflow = _accumulated_factor(self.terms, width1)
+            mag = rounding.add_up(rounding.mul_up(self.abs_coeff, factor), self.error)
+            # exact zeros stay zero (an upward-rounded 0 is a subnormal: slow in BLAS)
+            mag[(self.abs_coeff == 0) & (self.error == 0)] = 0.0
+            matrix = np.empty((self.coeff.shape[0], 2 * self.used.size))
+            matrix[:, 0::2], matrix[:, 1::2] = self.abs_coeff, mag
+            const = rounding.sum_up(rounding.mul_up(self.abs_const, factor), self.const_err,
+                                    underflow)  # fmt: skip
+            cached = self._matrices[width1] = (matrix, np.asarray(const))
+        return cached
 
     def apply(self, G: np.ndarray, RM: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(forms (K, B, W + 1), remainders (K, B)) of the rows from the nodes' G and RM."""
         _, batch, width1 = G.shape
         used = self.take
-        n_used, rows, terms = self.used.size, self.coeff.shape[0], self.terms
+        n_used, rows = self.used.size, self.coeff.shape[0]
         forms = (self.coeff @ G[used].reshape(n_used, batch * width1)).reshape(rows, batch, width1)
         if self.has_const:
             forms[..., 0] += self.const
-        rm_used = RM[used]
-        r_mag = (self.abs_coeff @ rm_used.reshape(n_used, 2 * batch)).reshape(rows, 2, batch)
         # the rows' own remainders |A| r, the trace-time constant errors, the rounding of the
         # products and sums (accumulated_error's bound: |A| mag bounds every term's magnitude)
-        # and the coefficient errors |E| mag: ONE non-negative expression, inflated once for
-        # its own rounding (at most terms + 6 roundings along a path, 3 terms + 4 products)
-        factor, underflow = _accumulated_factor(terms, width1)
-        if self.has_const:
-            total = (
-                r_mag[:, 0] + self.const_err + ((r_mag[:, 1] + self.abs_const) * factor + underflow)
-            )
-        else:  # no constants: the same expression without its zero terms
-            total = r_mag[:, 0] + (r_mag[:, 1] * factor + underflow)
-        if self.has_error:
-            total = total + self.error @ rm_used[:, 1]
-        return forms, rounding.inflate_nonneg(total, terms + 6, 3 * terms + 4)
+        # and the coefficient errors |E| mag: ONE matrix product of non-negative terms (the
+        # factors folded into the matrix, rounded up) plus a constant, inflated once for its
+        # own rounding (a dot product with at most 2 (terms - 1) non-zero terms, whose zero terms
+        # add exactly, and one sum: at most 2 terms + 2
+        # roundings along a path; counted generously)
+        matrix, const = self._remainder_matrix(width1)
+        total = matrix @ RM[used].reshape(2 * n_used, batch)
+        total += const
+        return forms, rounding.inflate_nonneg(total, 2 * self.terms + 4, 6 * self.terms + 4)
 
 
 @cache
@@ -117,6 +163,14 @@ class Level:
         self.n_sign = counts.get("sign", 0)
         self.is_mul = (np.arange(self.k) < self.n_mul)[:, None]
         self._factors: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        # the linearised kinds (contiguous, after the products): (function, slice of the
+        # level, slice of the linearised block)
+        self.linearised = slice(self.n_mul, self.slices["abs"].stop)
+        self._kinds = [
+            (_LINEARISED[kind], part, slice(part.start - self.n_mul, part.stop - self.n_mul))
+            for kind in ("trig", "ss", "abs")
+            if (part := self.slices[kind]).stop > part.start
+        ]
 
     def _error_factors(self, width1: int) -> tuple[np.ndarray, np.ndarray]:
         """Per node (k, 1): the coefficient-error factor and underflow of its kind (products
@@ -139,7 +193,7 @@ class Level:
         width = A.shape[-1] - 1
         m = A[:, :, 0]
         # radius of each argument: sum |g| + r (W + 1 roundings)
-        rho = rounding.inflate_nonneg(np.abs(A[..., 1:]).sum(axis=-1) + a_r, width + 1)
+        rho = rounding.inflate_nonneg(abs_total(A[..., 1:]) + a_r, width + 1)
         k, n_mul = self.k, self.n_mul
         if n_mul == k:
             self._products(G, RM, A, a_r, rho)
@@ -153,13 +207,17 @@ class Level:
             value[:n_mul], s1[:n_mul] = cl * cr, cr
             # (|La| + ra)(|Lb| + rb) - |La||Lb| + ra |cb| + rb |ca| <= rho_a rho_b + ...
             extra[:n_mul] = rho[:n_mul] * rho[k:] + a_r[:n_mul] * abs_r + a_r[k:] * abs_l
-        for kind in ("trig", "ss", "abs"):
-            part = self.slices[kind]
-            if part.stop > part.start:
-                v, slope, v_err, slope_err, rest = _LINEARISED[kind](self, m[part], rho[part])
+        if self._kinds:
+            lin = self.linearised
+            shape = (lin.stop - lin.start, m.shape[1])
+            v_err, slope_err, rest = np.empty(shape), np.empty(shape), np.empty(shape)
+            for function, part, local in self._kinds:
+                v, slope, v_err[local], slope_err[local], rest[local] = function(
+                    self, m[part], rho[part]
+                )
                 value[part], s1[part] = v, slope
-                # |slope| r + rest + value error + slope error * rho
-                extra[part] = np.abs(slope) * a_r[part] + rest + v_err + slope_err * rho[part]
+            # |slope| r + rest + value error + slope error * rho, every linearised node at once
+            extra[lin] = np.abs(s1[lin]) * a_r[lin] + rest + v_err + slope_err * rho[lin]
         part = self.slices["sign"]
         if self.n_sign:
             lo = rounding.add_down(m[part], -rho[part])
@@ -174,7 +232,7 @@ class Level:
         np.multiply(s1[:, :, None], A[:k, :, 1:], out=generators)
         if n_mul:
             generators[:n_mul] += m[:n_mul, :, None] * A[k:, :, 1:]
-        raw = np.abs(generators).sum(axis=-1)
+        raw = abs_total(generators)
         abs_value = np.abs(value)
         # coefficient errors: products accumulated_error(|ca| rho_b + |cb| rho_a + |c|, 2,
         # W + 1); linearised single_op_error(|value| + sum |g|, W + 1)
@@ -201,7 +259,6 @@ class Level:
         generators = out[:, :, 1:]
         np.multiply(cr[:, :, None], A[:k, :, 1:], out=generators)
         generators += cl[:, :, None] * A[k:, :, 1:]
-        raw = np.abs(generators).sum(axis=-1)
         abs_value = np.abs(value)
         factor, underflow = _accumulated_factor(2, width + 1)
         total = abs_l * rho_r + abs_r * rho_l + abs_value
@@ -209,14 +266,18 @@ class Level:
         r = rounding.inflate_nonneg(extra + (total * factor + underflow), 10)
         rm = RM[self.start : self.stop]
         rm[:, 0] = r
-        rm[:, 1] = rounding.inflate_nonneg(abs_value + raw + r, width + 2)
+        # magnitude |c| + sum |g| + r without a pass over the generators: each generator is
+        # fl(fl(cr gL) + fl(cl gR)), so sum |g| <= (1 + U)^2 (|cr| rho_l + |cl| rho_r) +
+        # W ETA, and total + r has at most 5 roundings on any path (7 with that factor)
+        rm[:, 1] = rounding.inflate_nonneg(total + r, 10, width + 10)
 
 
 def _trig(level: Level, m: np.ndarray, rho: np.ndarray):
     """sin or cos (level.is_cos) linearised: |f''| <= 1, so |R| <= rho^2 / 2 (and <= 2;
     min keeps the relative rounding bound of the enclosing expression)."""
-    s, c = np.sin(m), np.cos(m)
-    errors = _libm_error(np.stack([s, c]))
+    both = np.empty((2,) + m.shape)
+    s, c = np.sin(m, out=both[0]), np.cos(m, out=both[1])
+    errors = _libm_error(both)
     is_cos = level.is_cos
     value = np.where(is_cos, c, s)
     slope = np.where(is_cos, -s, c)
@@ -243,13 +304,14 @@ def _absolute(level: Level, m: np.ndarray, rho: np.ndarray):
     positive, negative = lo >= 0.0, hi <= 0.0
     straddles = ~(positive | negative)
     safe_rho = np.where(straddles, rho, 1.0)
-    alpha = np.where(straddles, np.clip(m / safe_rho, -1.0, 1.0), np.where(positive, 1.0, -1.0))
+    alpha = np.where(straddles, _clip(m / safe_rho, -1.0, 1.0), np.where(positive, 1.0, -1.0))
     # |x| - alpha x is convex on [lo, hi], 0 at x = 0, largest at an end point: top (where
     # it straddles: -lo, hi, 1 +- alpha >= 0), halved; half enters the centre
     top = np.where(straddles, np.maximum(-lo * (1.0 + alpha), hi * (1.0 - alpha)), 0.0)
     half = rounding.inflate_nonneg(0.5 * top, 3)
-    value = alpha * m + half
-    value_err = rounding.single_op_error(np.abs(alpha * m) + half, 2)
+    scaled = alpha * m
+    value = scaled + half
+    value_err = rounding.single_op_error(np.abs(scaled) + half, 2)
     return value, alpha, value_err, 0.0, np.where(straddles, half, 0.0)
 
 

@@ -4,14 +4,20 @@ Each period (DESIGN.md, issue 7):
 1. Inputs are checked: an estimate that is missing, invalid or older than the limit, or a
    missing or stale proposal, fails closed to neutral thrust (nothing to verify, or no
    controller to follow a fallback with).
-2. The estimate's interval is aged soundly to now + the actuation latency (the moment this
-   decision's command acts at the latest), for any switching among the commands that may act
-   meanwhile (those sent recently, neutral, this decision's candidates; ageing.py); the whole
-   window until then must be clear of the cage. Then the closed loop is verified over N
-   steps from the aged box: step 1 under the proposed command exactly,
-   steps 2..N under the policy network itself, which sees the state plus a bounded
-   observation error; the vehicle body must stay clear of every cage wall on every
-   whole-period enclosure (between sampling instants too).
+2. Actuation latency. With actuation_latency_s = L > 0 (scheduled actuation,
+   actuation.py; the plan bookkeeping in plan_book.py) every verified command is sent with
+   apply_at = now + L, the driver applies it exactly then, and the candidates are verified
+   from the states over their switch window now + L +- switch_jitter_s: the estimate aged
+   under the commands already scheduled (exact between their windows, any switching inside
+   them, neutral where the driver's dead-man may fire); a backup's held tail from the
+   states over its own switch window one period later; the states on the way must be clear
+   of the cage. Only held plans are committed (their proofs cover jittered
+   switches), each for one period fewer. With L = 0 the proof assumes the command acts at
+   `now`: the interval is aged to now for any switching among the recent commands and
+   neutral (ageing.py). Then the closed loop is verified over N steps from that box: step
+   1 under the proposed command exactly, steps 2..N under the policy network itself, which
+   sees the state plus a bounded observation error; the vehicle body must stay clear of
+   every cage wall on every whole-period enclosure (between sampling instants too).
 3. Candidates (shield.runtime.candidates), all verified in one fast_reach batch: the
    proposal then the policy; the proposal then each fallback (backup plans); each fallback
    from step 1. Fallbacks are held commands or state-feedback laws (configs/shield.toml; a
@@ -27,14 +33,16 @@ Each period (DESIGN.md, issue 7):
    livelock at the cage opening (benchmarks/results/shield_loop.md).
    With require_held_plan, a command is committed only when a held-command plan starting
    with it is proven (a law's plan needs the estimate within its noise bound to go on).
-   Nothing proven: the committed plan goes on while its proof covers the period (with a
-   positive actuation latency only while its next command is the one already acting: a
-   plan that switches commands would switch up to the latency early, which its proof did
-   not assume); else neutral, unverified, with an alarm. Any command that is not
-   a committed plan's step clears the plans: their proofs assumed their own commands.
+   Nothing proven: the committed plan goes on while its proof covers the period; else
+   neutral, unverified, with an alarm (sent at once under scheduled actuation). Any command
+   that is not a committed plan's step clears the plans: their proofs assumed their own
+   commands. Under scheduled actuation, with hysteresis_steps > 0, a committed plan of an
+   earlier fallback goes on instead of a later fallback while it has more than that many
+   steps left (plan_book.py: liveness; the wider boxes at now + L livelock realign / align).
 4. A decision that overruns its deadline is not used (its command would act later than it
    assumed): a held plan committed earlier that keeps the acting command goes on, else
-   neutral (fail closed).
+   neutral (fail closed); under scheduled actuation either is sent at once (no instant to
+   be late for).
 """
 
 from __future__ import annotations
@@ -47,8 +55,10 @@ import numpy as np
 
 from bus.messages import Command, ShieldDecision, StateEstimate
 from shield.runtime import candidates
+from shield.runtime.actuation import ActuationSchedule
 from shield.runtime.ageing import AgedInterval
 from shield.runtime.candidates import Row, split_box
+from shield.runtime.plan_book import PlanBook
 from shield.runtime.plans import NO_BOXES, UNVERIFIED, Check, Plan
 from shield.runtime.settings import ShieldSettings
 
@@ -77,7 +87,7 @@ def held_command_network(command: np.ndarray, n_inputs: int = 8):
     return Network(layers=(Layer(np.zeros((command.size, n_inputs)), command, "affine"),))
 
 
-class Shield:
+class Shield(PlanBook):
     """Verifies proposals for the BlueROV2 docking loop (stateful only in its sequence number).
 
     network: the policy as a shield.reach Network (default: the shipped actor);
@@ -134,14 +144,28 @@ class Shield:
         self._committed_now = False  # set by _commit, consumed by _finish
         self._engaged_left = 0  # periods the engaged fallback keeps control (engaged_steps)
         self._feedback_networks: dict = {}
+        # scheduled actuation (actuation.py): every command acts from now + latency
+        self.scheduled = settings.actuation_latency_s > 0.0
+        self.schedule = ActuationSchedule(settings.deadman_timeout_s)
+        # a held plan covers one period fewer when its switches jitter (actuation.py, 2.)
+        self._jitter_steps = int(self.scheduled and settings.switch_jitter_s > 0.0)
 
     def reset(self) -> None:
         """Forget what earlier decisions committed and sent (a new mission, or unrelated
-        inputs as in a benchmark): plans, the engaged fallback, the recent commands."""
+        inputs as in a benchmark): plans, the engaged fallback, the recent commands. The
+        actuation schedule stays (the driver still holds what was sent): assume_acting
+        or a new Shield replaces it."""
         self._plans, self._plans_before = [], []
         self._committed_now = False
         self._engaged_left = 0
         self._recent_sent.clear()
+
+    def assume_acting(self, command: np.ndarray) -> None:
+        """Declare the command acting now and since forever (e.g. neutral at a simulated
+        mission start); otherwise, before its first command, the shield assumes any."""
+        self.schedule.assume_acting(np.asarray(command, dtype=float))
+        self._recent_sent.clear()
+        self._recent_sent.append(np.asarray(command, dtype=float))
 
     # -- verification -------------------------------------------------------------------
     def recent_command_box(self) -> tuple[np.ndarray, np.ndarray]:
@@ -158,14 +182,14 @@ class Shield:
         now: float,
         candidates: tuple[np.ndarray, ...] = (),
     ) -> AgedInterval | None:
-        """The estimate's interval aged to now + actuation latency (ageing.age_interval), for
-        any switching among the recent commands, neutral and `candidates`; None when no
-        enclosure is proven (the estimate is too old for its speeds)."""
+        """The estimate's interval aged to now (zero actuation latency: the command acts at
+        `now`; ageing.age_interval), for any switching among the recent commands, neutral
+        and `candidates`; None when no enclosure is proven (too old for its speeds)."""
         from shield.runtime.ageing import age_interval
 
         lo = np.asarray(estimate.lower, dtype=float)
         hi = np.asarray(estimate.upper, dtype=float)
-        age = max(0.0, now - estimate.stamp) + self.settings.actuation_latency_s
+        age = max(0.0, now - estimate.stamp)
         command_lo, command_hi = self.recent_command_box()
         if candidates:
             stacked = np.vstack([command_lo, command_hi, *candidates])
@@ -190,35 +214,12 @@ class Shield:
 
     def check(
         self, lo: np.ndarray, hi: np.ndarray, command: np.ndarray, held: str | None = None
-    ) -> _Check:
-        """Verify N steps from the box: `command` at step 1 then the policy, or `held` fallback."""
-        from shield.reach.closed_loop import ClosedLoopProblem, reach
-        from shield.reach.verdict import Verified
+    ) -> Check:
+        """Verify N steps from the box: `command` at step 1 then the policy, or `held` fallback
+        (engine "taylor": shield.reach.reach, one call; taylor_check.py)."""
+        from shield.runtime.taylor_check import check_taylor
 
-        network = self.held_networks[held] if held is not None else self.network
-        problem = ClosedLoopProblem(
-            dynamics=self.dynamics,
-            network=network,
-            network_inputs=tuple(range(8)),
-            initial_lo=lo,
-            initial_hi=hi,
-            control_period=self.settings.control_period_s,
-            steps=self.settings.horizon_steps,
-            observation_noise=None if held is not None else self.settings.noise_array,
-            first_control=None if held is not None else np.asarray(command, dtype=float),
-            properties=(self.collision,),
-        )
-        try:
-            result = reach(problem, self.reach_settings)
-        except (ArithmeticError, ValueError) as err:  # a failed enclosure proves nothing
-            return _Check(False, f"verification failed: {err}", _NO_BOXES, _NO_BOXES)
-        verdict = result.verdict
-        reason = "verified" if isinstance(verdict, Verified) else getattr(verdict, "reason", "")
-        if verdict.name == "violated":
-            reason = f"violated: {verdict.counterexample.property}"
-        return _Check(
-            isinstance(verdict, Verified), reason, result.period_lower, result.period_upper
-        )
+        return check_taylor(self, lo, hi, command, held)
 
     # -- the decision --------------------------------------------------------------------
     def _next_seq(self) -> int:
@@ -248,17 +249,6 @@ class Shield:
             return "proposal not finite"
         return None
 
-    def _first_commands(self, inp: DecisionInput) -> tuple[np.ndarray, ...]:
-        """Every command this decision may send: the proposal, each fallback's first command
-        for the estimate mean, the committed plans' next commands, neutral."""
-        mean = np.asarray(inp.estimate.mean, dtype=float)  # type: ignore[union-attr]
-        commands = [NEUTRAL] + [np.asarray(f.command_for(mean), dtype=float)
-                                for f in self.settings.fallbacks]  # fmt: skip
-        if inp.proposal is not None and self.proposal_problem(inp) is None:
-            commands.append(np.asarray(inp.proposal.as_tuple(), dtype=float))
-        commands += [p.command for p in self._plans if p.command is not None]
-        return tuple(np.clip(c, -1.0, 1.0) for c in commands)
-
     def decide(self, inp: DecisionInput) -> ShieldDecision:
         """One decision (see the module docstring). Never raises on bad input."""
         started = time.perf_counter()
@@ -286,17 +276,11 @@ class Shield:
                 _UNVERIFIED,
             )
         self._plans_before = [replace(p) for p in self._plans]
-        # this decision's candidates act only after `now`: they matter with a latency only
-        latency = self.settings.actuation_latency_s > 0.0
-        candidates = self._first_commands(inp) if latency else ()
-        aged = self.aged_box(inp.estimate, inp.now, candidates)  # type: ignore[arg-type]
+        if self.scheduled:
+            return self._decide_scheduled(inp, started, proposal_problem)
+        aged = self.aged_box(inp.estimate, inp.now)  # type: ignore[arg-type]
         if aged is None:
             problem = "state estimate too old to bound the state when the command acts"
-            return self._continue_or_fail(inp, started, problem)
-        # the window until the command acts (only with a latency: the past needs no proof)
-        window = self.collision.hook.check_batch(aged.window_lo[None], aged.window_hi[None])
-        if latency and window[0] != 0:
-            problem = "the state until this decision's command acts is not proven clear"
             return self._continue_or_fail(inp, started, problem)
         lo, hi = aged.end_lo, aged.end_hi
         if proposal_problem is None and self.settings.engine == "affine":
@@ -337,6 +321,7 @@ class Shield:
         started: float,
         lo: np.ndarray,
         hi: np.ndarray,
+        start_of=None,
     ) -> ShieldDecision:
         """Steps 2-3 of the module docstring with every candidate verified in batches.
 
@@ -347,7 +332,7 @@ class Shield:
         """
         proposal = np.asarray(inp.proposal.as_tuple(), dtype=float)  # type: ignore[union-attr]
         mean = np.asarray(inp.estimate.mean, dtype=float)  # type: ignore[union-attr]
-        checked = self.verify_rows(lo, hi, proposal, mean)
+        checked = candidates.verify_rows(self, lo, hi, proposal, mean, start_of)
         policy = next((c for r, c in checked if r.role == "policy"), UNVERIFIED)
         continuations = [(r, c) for r, c in checked if r.role == "backup" and c.verified]
         if policy.verified:
@@ -388,103 +373,22 @@ class Shield:
                 if self.settings.require_held_plan and not any(r.later is not None
                                                                for r, _ in same):  # fmt: skip
                     continue
+                if self.scheduled and self._earlier_plan_live(order, name):
+                    break  # keep to the earlier fallback's proven plan (hysteresis, below)
                 self._commit([(row, check)] + [rc for rc in same if rc[0] is not row])
                 self._engaged_left = self.settings.engaged_steps
                 if engaged:
                     reason = f"{reason}; fallback engaged (backup plans do not hand back)"
                 return self._finish(inp, started, verdict, reason, row.first, name, check)
         if self._plans:
-            mean_lo_hi = (mean, lo, hi)
-            peeked = [(p, self._keeps_acting(p.name, p.peek(*mean_lo_hi))) for p in self._plans]
-            usable = [(p, c) for p, c in peeked if not isinstance(c, str)]
-            if usable:
-                # held (needs no estimate) before feedback, then the longest remaining proof
-                plan, command = max(usable, key=lambda pc: (pc[0].kind == "held",
-                                                            pc[0].steps_left))  # fmt: skip
-                # only plans whose own next command is the one sent stay valid
-                self._plans = [p for p, c in usable if np.array_equal(c, command)]
-                index, boxes = self._advance(plan)
-                for other in self._plans:
-                    if other is not plan:
-                        other.advance()
-                reason = f"{reason}; continuing the plan {plan.name} at its step {index}"
-                return self._finish(
-                    inp, started, verdict, reason, command, f"plan:{plan.name}", boxes,
-                    keep_plan=True,
-                )  # fmt: skip
-            reason = f"{reason}; {peeked[0][1]}"
+            continued = self._continue_plans(inp, started, verdict, reason, mean, lo, hi)
+            if isinstance(continued, ShieldDecision):
+                return continued
+            reason = continued
         reason = f"{reason}; no fallback verified: neutral (alarm)"
         return self._finish(
             inp, started, verdict, reason, NEUTRAL, "neutral_unverified", UNVERIFIED
         )
-
-    def _continue_or_fail(self, inp: DecisionInput, started: float, problem: str) -> ShieldDecision:
-        """Nothing can be verified from this estimate: a held plan committed earlier that keeps
-        the acting command goes on (its proof needs no new estimate), else neutral."""
-        held = self._held_plan_keeping_command(self._plans)
-        if held is None:
-            return self._finish(inp, started, "fail_closed", f"{problem}: neutral", NEUTRAL,
-                                "neutral_unverified", _UNVERIFIED)  # fmt: skip
-        step, check = self._advance(held)
-        self._plans = [held]
-        reason = f"{problem}; continuing the held plan {held.name} at its step {step}"
-        return self._finish(inp, started, "fail_closed", reason, held.command,
-                            f"plan:{held.name}", check, keep_plan=True)  # fmt: skip
-
-    def _advance(self, plan: Plan) -> tuple[int, Check]:
-        """Take the plan's next step: its index (2..P) and the proof's boxes from it on (up to
-        the horizon), as this decision's check."""
-        step = plan.advance()
-        horizon = self.settings.horizon_steps
-        return step, Check(True, "committed plan", plan.lower[step - 1 : step - 1 + horizon],
-                           plan.upper[step - 1 : step - 1 + horizon])  # fmt: skip
-
-    def _keeps_acting(self, name: str, command: np.ndarray | str) -> np.ndarray | str:
-        """The plan's next command if it is the one acting now, else why it cannot go on."""
-        if isinstance(command, str) or self.settings.actuation_latency_s == 0.0:
-            return command
-        if not self._recent_sent or not np.array_equal(command, self._recent_sent[-1]):
-            return f"the plan {name} would switch commands (not covered under actuation latency)"
-        return command
-
-    def _commit(self, rows: list[tuple[Row, Check]]) -> None:
-        """Remember the plans the rows proved (all start with the command sent now): each
-        its later controller for proven_steps steps; the first is the preferred one."""
-        self._plans = [self._plan_of(row, check) for row, check in rows]
-        self._committed_now = True
-
-    def _plan_of(self, row: Row, check: Check) -> Plan:
-        lower, upper = check.plan_lower, check.plan_upper
-        steps_left = check.proven_steps - 1
-        if row.later is not None:
-            return Plan(row.name, "held", lower, upper, steps_left, command=row.later)
-        if row.fallback is None:  # the policy network itself, on the estimate mean
-            from shield.reach.network import network_forward
-
-            network = self.network
-            return Plan(
-                "policy", "feedback", lower, upper, steps_left,
-                law=lambda x: network_forward(network, np.asarray(x)[None])[0],
-                noise=check.noise,
-            )  # fmt: skip
-        return Plan(
-            row.name, "feedback", lower, upper, steps_left,
-            law=row.fallback.command_for, noise=check.noise,
-        )  # fmt: skip
-
-    def _held_plan_keeping_command(self, plans: list[Plan]) -> Plan | None:
-        """A plan of `plans` that holds the command acting now and has steps left (its proof
-        covers going on without a switch), or None."""
-        for plan in plans:
-            if (plan.kind == "held" and plan.steps_left > 0 and self._recent_sent
-                    and np.array_equal(plan.command, self._recent_sent[-1])):  # fmt: skip
-                return plan
-        return None
-
-    @property
-    def _plan(self) -> Plan | None:
-        """The preferred committed plan (None: nothing committed)."""
-        return self._plans[0] if self._plans else None
 
     def _finish(
         self,
@@ -500,7 +404,8 @@ class Shield:
         """Publishable decision; the committed plan survives only if this decision sent its
         step (just committed, or continued): any other command invalidates its proof."""
         compute_ms = (time.perf_counter() - started) * 1e3
-        if compute_ms > self.settings.deadline_ms and (outcome.verified or keep_plan):
+        overrun = compute_ms > self.settings.deadline_ms
+        if overrun and (outcome.verified or keep_plan):
             reason = f"deadline overrun ({compute_ms:.1f} ms > {self.settings.deadline_ms} ms)"
             verdict, fallback, command, outcome = (
                 "fail_closed",
@@ -523,7 +428,9 @@ class Shield:
         self._committed_now = False
         self._recent_sent.append(np.asarray(command, dtype=float))
         source = "shield" if verdict == "approve" else f"fallback:{fallback}"
-        sent = Command.from_values(command, stamp=inp.now, seq=self._seq, source=source)
+        apply_at = self._schedule_command(inp.now, command, fallback, compute_ms, overrun)
+        sent = Command.from_values(command, stamp=inp.now, seq=self._seq, source=source,
+                                   apply_at=apply_at)  # fmt: skip
         return ShieldDecision(
             stamp=inp.now,
             seq=self._next_seq(),

@@ -17,12 +17,14 @@ import numpy as np
 
 from shield.reach import rounding
 from shield.reach.affine_form import Affine, clip_unit
+from shield.runtime.compiled_levels import abs_sum_up, abs_total
 
-__all__ = ["network_controls", "feedback_controls", "state_bounds"]
+__all__ = ["checked_feedback", "feedback_controls", "network_controls", "stacked_controls",
+           "state_bounds"]  # fmt: skip
 
 
 def state_bounds(c, g, r) -> tuple[np.ndarray, np.ndarray]:
-    rho = rounding.add_up(rounding.abs_sum_up(g), r)
+    rho = rounding.add_up(abs_sum_up(g), r)
     return rounding.add_down(c, -rho), rounding.add_up(c, rho)
 
 
@@ -49,13 +51,13 @@ def feedback_controls(gain, offset, c, g, r, noise) -> list[Affine]:
     is bounded by accumulated_error over the magnitudes |K| |x| (every coefficient)."""
     batch, n, _ = g.shape
     gens = np.concatenate([g, _noise_block(batch, noise, n)], axis=2)
-    centre = np.einsum("bmn,bn->bm", gain, c) + offset
-    linear = np.einsum("bmn,bnw->bmw", gain, gens)
+    centre = (gain @ c[..., None])[..., 0] + offset
+    linear = gain @ gens
     abs_gain = np.abs(gain)
-    magnitude = np.einsum("bmn,bn->bm", abs_gain, np.abs(c) + np.abs(gens).sum(axis=-1))
+    magnitude = (abs_gain @ (np.abs(c) + abs_total(gens))[..., None])[..., 0]
     error = rounding.accumulated_error(magnitude + np.abs(offset), n + 1, gens.shape[-1] + 1)
     remainder = rounding.add_up(
-        rounding.inflate_nonneg(np.einsum("bmn,bn->bm", abs_gain, r), n + 1), error
+        rounding.inflate_nonneg((abs_gain @ r[..., None])[..., 0], n + 1), error
     )
     m, batch_m = gain.shape[1], centre.size
     stacked = linear.transpose(1, 0, 2).reshape(batch_m, -1)
@@ -101,7 +103,7 @@ def network_controls(network: Any, c, g, r, noise, settings) -> list[Affine]:
         order = np.argsort(-score, axis=1, kind="stable")
         rows, outputs = np.arange(own.shape[0]), np.arange(own.shape[1])
         own = own[rows[:, None, None], outputs[None, :, None], order[:, None, :]]
-        rad = rounding.add_up(rad, rounding.abs_sum_up(own[..., settings.control_symbols :]))
+        rad = rounding.add_up(rad, abs_sum_up(own[..., settings.control_symbols :]))
         own = own[..., : settings.control_symbols]
     linear = np.concatenate([data[..., 2 : 2 + blocks_width], own], axis=-1)
     # all outputs as ONE stacked form (m B,): the comparison and the clip in one pass each
@@ -127,3 +129,56 @@ def network_controls(network: Any, c, g, r, noise, settings) -> list[Affine]:
     m, width = centre.shape[1], form.g.shape[-1]
     c_out, g_out, r_out = form.c.reshape(m, -1), form.g.reshape(m, -1, width), form.r.reshape(m, -1)
     return [Affine(c_out[j], g_out[j], r_out[j]) for j in range(m)]
+
+
+def stacked_controls(step, rows, state, held, later, network, use_network, feedback, noise,
+                     settings):  # fmt: skip
+    """fast_reach's controls: the m control forms of its live rows at `step`, stacked as
+    c (m, R), g (m, R, W), r (m, R) with W >= the state's generator count (its columns
+    first, then the controls' new ones). held, later: the saturated fixed commands (B, m);
+    feedback: checked_feedback's (gain, offset, active) or None."""
+    c, g, r = state
+    values = (held if step == 1 else later)[rows].T
+    if step == 1:
+        width = g.shape[-1]
+        return values.copy(), np.zeros(values.shape + (width,)), np.zeros(values.shape)
+    parts: list[tuple[np.ndarray, list[Affine]]] = []
+    networked = use_network[rows]
+    if networked.any():
+        parts.append((networked, network_controls(
+            network, c[networked], g[networked], r[networked], noise, settings)))  # fmt: skip
+    if feedback is not None:
+        fed = feedback[2][rows] & ~networked
+        if fed.any():
+            k_rows = rows[fed]
+            law = feedback_controls(
+                feedback[0][k_rows], feedback[1][k_rows], c[fed], g[fed], r[fed], noise
+            )
+            parts.append((fed, law))
+    width = max([g.shape[-1]] + [forms[0].g.shape[-1] for _, forms in parts])
+    u_c = values.copy()
+    u_g = np.zeros(values.shape + (width,))
+    u_r = np.zeros(values.shape)
+    for mask, forms in parts:
+        u_c[:, mask] = np.stack([f.c for f in forms])
+        u_g[:, mask, : forms[0].g.shape[-1]] = np.stack([f.g for f in forms])
+        u_r[:, mask] = np.stack([f.r for f in forms])
+    return u_c, u_g, u_r
+
+
+def checked_feedback(feedback, batch: int, m: int, n: int, use_network: np.ndarray):
+    """fast_reach's feedback argument checked: (gain, offset, active (B,)) from the caller's
+    (gain (B, m, n), offset (B, m)); None stays None."""
+    if feedback is None:
+        return None
+    gain = np.asarray(feedback[0], dtype=float)
+    offset = np.asarray(feedback[1], dtype=float)
+    if gain.shape != (batch, m, n) or offset.shape != (batch, m):
+        raise ValueError(
+            f"feedback: gain must be ({batch}, {m}, {n}) and offset ({batch}, {m}); got "
+            f"{gain.shape} and {offset.shape}"
+        )
+    if not (np.all(np.isfinite(gain)) and np.all(np.isfinite(offset))):
+        raise ValueError("feedback: gain and offset must be finite")
+    active = np.any(gain != 0.0, axis=(1, 2)) & ~use_network
+    return gain, offset, active

@@ -17,7 +17,9 @@ or an affine state feedback. Each step of a row:
 4. remainders become generators (one per state); the least important generators (Girard's
    score) fold back into the remainders so at most `max_generators` stay.
 A row is verified when its own number of steps (row_steps, default `steps`) is proven safe or
-a goal code stops it. Everything is sound (rounding via shield.reach.rounding); the tests
+a goal code stops it. The controls of all rows are built stacked (fast_controls.stacked_controls)
+and handed to the step as such (no per-control forms); `warm_up` does the one-time tracing
+before a node's first decision. Everything is sound (rounding via shield.reach.rounding); the tests
 check the boxes against simulated trajectories of the real BlueROV2 loop.
 """
 
@@ -31,7 +33,8 @@ import numpy as np
 
 from shield.reach import rounding
 from shield.reach.affine_form import Affine
-from shield.runtime.fast_controls import feedback_controls, network_controls
+from shield.runtime.compiled_levels import abs_sum_up
+from shield.runtime.fast_controls import checked_feedback, network_controls, stacked_controls
 from shield.runtime.fast_step import (
     FEEDBACK_WIDEN,
     FIRST_WIDEN,
@@ -43,7 +46,7 @@ from shield.runtime.fast_step import (
 # names the coordinator's probe scripts use
 _Evaluator, _bounds, _network_controls = Evaluator, bounds, network_controls
 
-__all__ = ["FastReachSettings", "FastReachResult", "fast_reach"]
+__all__ = ["FastReachSettings", "FastReachResult", "fast_reach", "warm_up"]
 
 
 @dataclass(frozen=True)
@@ -97,6 +100,18 @@ class FastReachResult:
     goal_reached: np.ndarray
 
 
+def warm_up(dynamics: Any, settings: FastReachSettings | None = None) -> None:
+    """Do fast_reach's one-time work now: trace the plant's jets (fast_step.Evaluator caches
+    them per dynamics object) and import the network path. A node calls this at start so
+    that its first decision costs what the others do (tracing alone is ~10 ms)."""
+    settings = settings or FastReachSettings()
+    evaluator = Evaluator(dynamics)
+    for kind in ("jet2", "jet3") if settings.order == 3 else ("plain", "dual"):
+        evaluator.get(kind)
+    import shield.reach.interval_propagation  # noqa: F401  (network_controls' imports)
+    import shield.reach.nn_reach  # noqa: F401
+
+
 # ---------------------------------------------------------------------- layout helpers
 
 
@@ -117,6 +132,8 @@ def _from_box(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, n
     return mid, g, np.zeros_like(mid)
 
 
+Stacked = tuple[np.ndarray, np.ndarray, np.ndarray]  # controls c (m, B), g (m, B, W), r (m, B)
+
 _NO_COMPACTION = 1 << 30  # keep every generator (only append the remainders)
 
 
@@ -131,7 +148,7 @@ def _compact_and_symbolize(c, g, r, keep: int):
         sorted_g = g[
             np.arange(batch)[:, None, None], np.arange(n)[None, :, None], order[:, None, :]
         ]
-        r = rounding.add_up(r, rounding.abs_sum_up(sorted_g[..., keep:]))
+        r = rounding.add_up(r, abs_sum_up(sorted_g[..., keep:]))
         g = sorted_g[..., :keep]
     new = np.zeros((batch, n, n))
     new[:, np.arange(n), np.arange(n)] = r
@@ -142,12 +159,6 @@ def _rows_of(forms: list[Affine], rows: np.ndarray) -> list[Affine]:
     if rows.size == forms[0].c.shape[0] and np.array_equal(rows, np.arange(rows.size)):
         return forms  # every row, in order (forms are immutable: no copy)
     return [Affine(f.c[rows], f.g[rows], f.r[rows]) for f in forms]
-
-
-def _held(values: np.ndarray) -> list[Affine]:
-    """Fixed commands (B, m), saturated to [-1, 1] (exact), as forms."""
-    values = np.clip(values, -1.0, 1.0)
-    return [Affine.constant(values[:, j], 0) for j in range(values.shape[1])]
 
 
 # ---------------------------------------------------------------------- one step
@@ -169,6 +180,23 @@ def _step(ev: Evaluator, c, g, r, u: list[Affine], h: float, tries: int, trend=N
     return end_state, box_lo.T, box_hi.T, ok, trend
 
 
+def _stacked_step(ev: Evaluator, state, u: Stacked, h: float, settings, trend, widen):
+    """_step on controls already stacked (m, B) / (m, B, W) / (m, B) sharing the state's
+    first W generators; the end state stays in transposed views (no copies)."""
+    c, g, r = state
+    width = max(g.shape[-1], u[1].shape[-1])  # later substeps: the state has more columns
+    x = (c.T, _pad(g, width).transpose(1, 0, 2), r.T)
+    u = (u[0], _pad(u[1], width), u[2])
+    tries, order, keep = settings.validation_tries, settings.order, settings.remainder_generators
+    end, box_lo, box_hi, ok, trend = integrate_step(ev, x, u, h, tries, trend, order, keep, widen)
+    end_state = (end[0].T, end[1].transpose(1, 0, 2), end[2].T)
+    return end_state, box_lo.T, box_hi.T, ok, trend
+
+
+def _unstacked(u: Stacked) -> list[Affine]:
+    return [Affine(u[0][j], u[1][j], u[2][j]) for j in range(u[0].shape[0])]
+
+
 def _step_or_halve(ev: Evaluator, state, u: list[Affine], h: float, settings, trend, halvings,
                    widen=FIRST_WIDEN):  # fmt: skip
     """One step of length h (remainders appended as generators); rows whose enclosure was
@@ -176,19 +204,24 @@ def _step_or_halve(ev: Evaluator, state, u: list[Affine], h: float, settings, tr
     times (h / 2^j stays exact).
     Returns (c, g, r), the box over the step, ok (B,), trend."""
     c, g, r = state
-    end, box_lo, box_hi, ok, trend = _step(
-        ev,
-        c,
-        g,
-        r,
-        u,
-        h,
-        settings.validation_tries,
-        trend,
-        settings.order,
-        settings.remainder_generators,
-        widen,
-    )
+    if isinstance(u, tuple):  # stacked controls (fast_reach's own layout)
+        end, box_lo, box_hi, ok, trend = _stacked_step(ev, state, u, h, settings, trend, widen)
+        if halvings and not np.all(ok):
+            u = _unstacked(u)
+    else:
+        end, box_lo, box_hi, ok, trend = _step(
+            ev,
+            c,
+            g,
+            r,
+            u,
+            h,
+            settings.validation_tries,
+            trend,
+            settings.order,
+            settings.remainder_generators,
+            widen,
+        )
     # no compaction inside a period: the controls' generators are the state's columns at the
     # period start, and compacting reorders columns; remainders become appended columns
     end = _compact_and_symbolize(*end, _NO_COMPACTION)
@@ -226,56 +259,27 @@ def _step_or_halve(ev: Evaluator, state, u: list[Affine], h: float, settings, tr
     return (end_c, end_g, end_r), box_lo, box_hi, ok, trend
 
 
-# ---------------------------------------------------------------------- the controls
-
-
-def _controls(step, rows, state, held, later, network, use_network, feedback, noise, settings):
-    """The m control forms of the live rows at `step` (all rows share one generator width)."""
-    held_now = _rows_of(held if step == 1 else later, rows)
-    if step == 1:
-        return held_now
-    c, g, r = state
-    parts: list[tuple[np.ndarray, list[Affine]]] = []
-    networked = use_network[rows]
-    if np.any(networked):
-        parts.append((networked, network_controls(
-            network, c[networked], g[networked], r[networked], noise, settings)))  # fmt: skip
-    if feedback is not None:
-        fed = feedback[2][rows] & ~networked
-        if np.any(fed):
-            k_rows = rows[fed]
-            law = feedback_controls(
-                feedback[0][k_rows], feedback[1][k_rows], c[fed], g[fed], r[fed], noise
-            )
-            parts.append((fed, law))
-    if not parts:
-        return held_now
-    width = max(f.g.shape[-1] for _, forms in parts for f in forms)
-    controls = []
-    for j, k in enumerate(held_now):
-        cc, rr = k.c.copy(), k.r.copy()
-        gg = np.zeros((rows.size, width))
-        for mask, forms in parts:
-            cc[mask], gg[mask], rr[mask] = forms[j].c, _pad(forms[j].g, width), forms[j].r
-        controls.append(Affine(cc, gg, rr))
-    return controls
-
-
-def _checked_feedback(feedback, batch: int, m: int, n: int, use_network: np.ndarray):
-    """(gain, offset, active (B,)) from the caller's (gain (B, m, n), offset (B, m))."""
-    if feedback is None:
-        return None
-    gain = np.asarray(feedback[0], dtype=float)
-    offset = np.asarray(feedback[1], dtype=float)
-    if gain.shape != (batch, m, n) or offset.shape != (batch, m):
-        raise ValueError(
-            f"feedback: gain must be ({batch}, {m}, {n}) and offset ({batch}, {m}); got "
-            f"{gain.shape} and {offset.shape}"
+def _period(ev: Evaluator, state, controls: list[Affine], h: float, settings, trend, widen):
+    """One control period (settings.substeps steps of length h) of the live rows, then the
+    compaction to max_generators: (state, box lo, box hi (B, n), ok (B,), trend)."""
+    if settings.substeps == 1:
+        state, step_lo, step_hi, ok_all, trend = _step_or_halve(
+            ev, state, controls, h, settings, trend, settings.max_halvings, widen
         )
-    if not (np.all(np.isfinite(gain)) and np.all(np.isfinite(offset))):
-        raise ValueError("feedback: gain and offset must be finite")
-    active = np.any(gain != 0.0, axis=(1, 2)) & ~use_network
-    return gain, offset, active
+    else:
+        batch, n = state[0].shape
+        step_lo, step_hi = np.full((batch, n), np.inf), np.full((batch, n), -np.inf)
+        ok_all = np.ones(batch, dtype=bool)
+        for _ in range(settings.substeps):
+            state, b_lo, b_hi, ok, trend = _step_or_halve(
+                ev, state, controls, h, settings, trend, settings.max_halvings, widen
+            )
+            step_lo, step_hi = np.minimum(step_lo, b_lo), np.maximum(step_hi, b_hi)
+            ok_all &= ok
+    return _compact_and_symbolize(*state, settings.max_generators), step_lo, step_hi, ok_all, trend
+
+
+# ---------------------------------------------------------------------- the controls
 
 
 def _checked_row_steps(row_steps, batch: int, steps: int) -> np.ndarray:
@@ -323,10 +327,11 @@ def fast_reach(
     batch, n = lo.shape
     first_control = np.asarray(first_control, dtype=float)
     use_network = np.asarray(use_network, dtype=bool)
-    fed = _checked_feedback(feedback, batch, first_control.shape[1], n, use_network)
+    fed = checked_feedback(feedback, batch, first_control.shape[1], n, use_network)
     horizon = _checked_row_steps(row_steps, batch, steps)
-    held = _held(first_control)
-    later = held if later_control is None else _held(np.asarray(later_control, dtype=float))
+    # fixed commands saturated to [-1, 1] (exact)
+    held = np.clip(first_control, -1.0, 1.0)
+    later = held if later_control is None else np.clip(np.asarray(later_control, float), -1, 1)
     c, g, r = _from_box(lo, hi)
     h = period / settings.substeps
     reasons: list[str] = [""] * batch
@@ -337,57 +342,49 @@ def fast_reach(
     rows = np.arange(batch)  # the rows still in the computation
     evaluator = Evaluator(dynamics)
     trend = None  # per row, the box of x'' over the last step (see fast_step._a_priori)
-    for step in range(1, int(horizon.max()) + 1):
-        controls = _controls(step, rows, (c, g, r), held, later, network, use_network, fed,
-                             noise, settings)  # fmt: skip
-        state_dependent = use_network[rows] if fed is None else use_network[rows] | fed[2][rows]
-        widen = np.where(state_dependent & (step == 2), FEEDBACK_WIDEN, FIRST_WIDEN)
-        step_lo = np.full((rows.size, n), np.inf)
-        step_hi = np.full((rows.size, n), -np.inf)
-        ok_all = np.ones(rows.size, dtype=bool)
-        with np.errstate(all="ignore"):  # a row that overflows is unproven, not an error
-            for _ in range(settings.substeps):
-                (c, g, r), b_lo, b_hi, ok, trend = _step_or_halve(
-                    evaluator,
-                    (c, g, r),
-                    controls,
-                    h,
-                    settings,
-                    trend,
-                    settings.max_halvings,
-                    widen,
+    state_dependent = use_network if fed is None else use_network | fed[2]
+    with np.errstate(all="ignore"):  # a row that overflows is unproven, not an error
+        for step in range(1, int(horizon.max()) + 1):
+            controls = stacked_controls(step, rows, (c, g, r), held, later, network,
+                                        use_network, fed, noise, settings)  # fmt: skip
+            widen = (
+                np.where(state_dependent[rows], FEEDBACK_WIDEN, FIRST_WIDEN)
+                if step == 2
+                else FIRST_WIDEN
+            )
+            (c, g, r), step_lo, step_hi, ok_all, trend = _period(
+                evaluator, (c, g, r), controls, h, settings, trend, widen
+            )
+            checkable = ok_all & np.isfinite(step_lo).all(axis=1) & np.isfinite(step_hi).all(axis=1)
+            codes = np.ones(rows.size, dtype=int)
+            if checkable.all():
+                codes = np.asarray(safe_codes(step_lo, step_hi))
+            elif checkable.any():
+                codes[checkable] = np.asarray(safe_codes(step_lo[checkable], step_hi[checkable]))
+            for i in np.flatnonzero(~checkable | (codes > 0)):
+                reasons[rows[i]] = (
+                    f"enclosure not validated at step {step}"
+                    if not checkable[i]
+                    else f"cage clearance not proven at step {step}"
                 )
-                step_lo, step_hi = np.minimum(step_lo, b_lo), np.maximum(step_hi, b_hi)
-                ok_all &= ok
-            c, g, r = _compact_and_symbolize(c, g, r, settings.max_generators)
-        finite = np.all(np.isfinite(step_lo) & np.isfinite(step_hi), axis=1)
-        checkable = ok_all & finite
-        codes = np.ones(rows.size, dtype=int)
-        if np.any(checkable):
-            codes[checkable] = np.asarray(safe_codes(step_lo[checkable], step_hi[checkable]))
-        for i, b in enumerate(rows):
-            if not checkable[i]:
-                reasons[b] = f"enclosure not validated at step {step}"
-            elif codes[i] > 0:
-                reasons[b] = f"cage clearance not proven at step {step}"
-        done[rows] = step
-        full_lo, full_hi = np.full((batch, n), -np.inf), np.full((batch, n), np.inf)
-        # an unvalidated step's boxes enclose nothing: report them as unbounded
-        full_lo[rows] = np.where(checkable[:, None], step_lo, -np.inf)
-        full_hi[rows] = np.where(checkable[:, None], step_hi, np.inf)
-        period_lo.append(full_lo)
-        period_hi.append(full_hi)
-        reached = checkable & (codes < 0)
-        finished = checkable & (codes == 0) & (horizon[rows] == step)
-        goal[rows[reached]] = True
-        verified[rows[reached | finished]] = True
-        keep = checkable & (codes == 0) & ~finished
-        if not np.any(keep):
-            break
-        if not np.all(keep):  # drop the stopped rows: they cost work and prove nothing more
-            rows = rows[keep]
-            c, g, r = c[keep], g[keep], r[keep]
-            trend = (trend[0][:, keep], trend[1][:, keep])
+            done[rows] = step
+            full_lo, full_hi = np.full((batch, n), -np.inf), np.full((batch, n), np.inf)
+            # an unvalidated step's boxes enclose nothing: report them as unbounded
+            full_lo[rows] = np.where(checkable[:, None], step_lo, -np.inf)
+            full_hi[rows] = np.where(checkable[:, None], step_hi, np.inf)
+            period_lo.append(full_lo)
+            period_hi.append(full_hi)
+            proven = checkable & (codes <= 0)
+            finished = proven & ((codes < 0) | (horizon[rows] == step))
+            goal[rows[checkable & (codes < 0)]] = True
+            verified[rows[finished]] = True
+            keep = proven & ~finished
+            if not keep.any():
+                break
+            if not keep.all():  # drop the stopped rows: they cost work and prove nothing more
+                rows = rows[keep]
+                c, g, r = c[keep], g[keep], r[keep]
+                trend = (trend[0][:, keep], trend[1][:, keep])
     return FastReachResult(
         verified=verified,
         reasons=tuple(reasons),

@@ -50,6 +50,7 @@ from typing import Any
 import numpy as np
 
 from shield.reach import rounding
+from shield.runtime.compiled_levels import abs_sum_up, abs_total
 
 __all__ = ["Evaluator", "Forms", "integrate_step"]
 
@@ -101,7 +102,7 @@ class Evaluator:
 
 def bounds(c: np.ndarray, g: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Sound (lo, hi) of forms (any leading shape; g has the generators last)."""
-    rho = rounding.add_up(rounding.abs_sum_up(g), r)
+    rho = rounding.add_up(abs_sum_up(g), r)
     return rounding.add_down(c, -rho), rounding.add_up(c, rho)
 
 
@@ -118,7 +119,7 @@ def scaled(x: Forms, k: float | np.ndarray) -> Forms:
     """k x, every coefficient rounded once (its error joins r); k a float or a column
     (rows, 1) of per-state factors."""
     c, g = x[0] * k, x[1] * (k[..., None] if isinstance(k, np.ndarray) else k)
-    error = rounding.single_op_error(np.abs(c) + np.abs(g).sum(axis=-1), g.shape[-1] + 1)
+    error = rounding.single_op_error(np.abs(c) + abs_total(g), g.shape[-1] + 1)
     return c, g, rounding.add_up(rounding.mul_up(abs(k), x[2]), error)
 
 
@@ -126,13 +127,13 @@ def _added_and_chord(x: Forms, y: Forms) -> tuple[Forms, np.ndarray]:
     """(x + y, the remainder of x + (y without its remainder)): the same centre and
     generators, computed once (as added() computes them)."""
     c, g = x[0] + y[0], x[1] + y[1]
-    error = rounding.single_op_error(np.abs(c) + np.abs(g).sum(axis=-1), g.shape[-1] + 1)
+    error = rounding.single_op_error(np.abs(c) + abs_total(g), g.shape[-1] + 1)
     return (c, g, rounding.sum_up(x[2], y[2], error)), rounding.sum_up(x[2], 0.0, error)
 
 
 def added(x: Forms, y: Forms) -> Forms:
     c, g = x[0] + y[0], x[1] + y[1]
-    error = rounding.single_op_error(np.abs(c) + np.abs(g).sum(axis=-1), g.shape[-1] + 1)
+    error = rounding.single_op_error(np.abs(c) + abs_total(g), g.shape[-1] + 1)
     return c, g, rounding.sum_up(x[2], y[2], error)
 
 
@@ -161,18 +162,20 @@ def _truncated(x: Forms, u: Forms, keep: int) -> tuple[Forms, Forms, np.ndarray 
     width = x[1].shape[-1]
     if width <= keep:
         return x, u, None
-    score = np.abs(x[1]).sum(axis=0) + np.abs(u[1]).sum(axis=0)  # (B, W)
+    n = x[0].shape[0]
+    g = np.concatenate([x[1], u[1]])  # (n + m, B, W): both in one pass
+    magnitude = np.abs(g)
+    score = magnitude.sum(axis=0)  # (B, W)
     index = np.argsort(-score, axis=1, kind="stable")[:, :keep]
     row = np.arange(score.shape[0])[:, None]
-    dropped = np.ones(score.shape, dtype=bool)
-    dropped[row, index] = False
-
-    def cut(f: Forms) -> Forms:
-        kept = f[1][:, row, index]  # (n, B, keep)
-        folded = rounding.abs_sum_up(np.where(dropped[None], f[1], 0.0))
-        return f[0], kept, rounding.add_up(f[2], folded)
-
-    return cut(x), cut(u), index
+    dropped = np.ones(score.shape)
+    dropped[row, index] = 0.0
+    # sum over the dropped columns of |g| (abs_sum_up of g with the kept columns zeroed)
+    folded = rounding.inflate_nonneg(abs_total(magnitude * dropped), width)
+    kept = g[:, row, index]  # (n + m, B, keep)
+    cut_x = (x[0], kept[:n], rounding.add_up(x[2], folded[:n]))
+    cut_u = (u[0], kept[n:], rounding.add_up(u[2], folded[n:]))
+    return cut_x, cut_u, index
 
 
 def _expanded(f: Forms, index: np.ndarray | None, width: int) -> Forms:

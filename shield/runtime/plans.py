@@ -9,6 +9,9 @@ clear of the cage, for exactly those controls.
 Continuing a plan at its step j (2..P) keeps the proof valid when
 - every command sent since the plan was committed was the plan's own (the shield clears the
   plan whenever it sends anything else: another plan, fail-closed neutral, an overrun), and
+- under scheduled actuation (actuation.py) only held plans are committed, and a plan proven
+  for P steps is continued for P - 2 periods after its first (its switches jitter by up to
+  switch_jitter_s, so its command may act up to 2 x that longer than the periods counted);
 - for a feedback plan, the state now lies within the law's observation-noise bound of the
   estimate mean the shield feeds the law: |mean - x| <= noise for every x in the (aged)
   interval, i.e. interval upper - mean <= noise and mean - interval lower <= noise.

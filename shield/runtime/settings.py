@@ -48,6 +48,8 @@ class ShieldSettings:
     engaged_steps: periods after a veto during which only a proof of the policy itself
     (not a backup plan) hands control back to it. require_held_plan: commit (approve, or
     send a fallback) only when a held-command plan starting with that command is proven.
+    hysteresis_steps (scheduled actuation only; 0 = off): a committed plan of an earlier
+    fallback with more steps left than this goes on instead of a later fallback.
     """
 
     control_period_s: float = 0.1
@@ -56,6 +58,8 @@ class ShieldSettings:
     max_proposal_age_s: float = 0.3
     deadline_ms: float = 80.0
     actuation_latency_s: float = 0.0
+    switch_jitter_s: float = 0.01
+    deadman_timeout_s: float = 0.3
     taylor_order: int = 2
     bernstein_order: int = 3
     mode: str = "optimized"
@@ -66,6 +70,7 @@ class ShieldSettings:
     plan_steps: int = 10
     engaged_steps: int = 0
     require_held_plan: bool = False
+    hysteresis_steps: int = 0
     observation_noise: tuple[float, ...] = (0.03,) * N_STATES
     fallbacks: tuple[FallbackCandidate, ...] = (FallbackCandidate("neutral", (0.0, 0.0, 0.0, 0.0)),)
 
@@ -141,23 +146,40 @@ def load_shield_settings(path: str | Path | None = None) -> ShieldSettings:
     substeps = cfg.integer("verification.substeps", 1, 64)
     if substeps & (substeps - 1):
         raise cfg.error("verification.substeps", f"{substeps} is not a power of two (1, 2, 4, ..)")
+    period = cfg.number("timing.control_period_s", 0.0, 10.0, lo_open=True)
+    deadline_ms = cfg.number("timing.deadline_ms", 0.0, 10_000.0, lo_open=True)
+    latency = cfg.number("timing.actuation_latency_s", 0.0, 10.0)
+    jitter = cfg.number("timing.switch_jitter_s", 0.0, 0.5 * period, hi_open=True)
+    if latency > 0.0 and latency < deadline_ms * 1e-3 + jitter:
+        raise cfg.error(
+            "timing.actuation_latency_s",
+            f"{latency} s is shorter than the deadline ({deadline_ms} ms) plus switch_jitter_s: a "
+            "command could reach the driver after its instant; allowed: 0 (off) or >= "
+            f"{deadline_ms * 1e-3 + jitter:.3f}",
+        )
+    engine = cfg.choice("verification.engine", ("affine", "taylor"))
+    if latency > 0.0 and engine != "affine":
+        raise cfg.error("verification.engine", 'scheduled actuation needs engine "affine"')
     return ShieldSettings(
-        control_period_s=cfg.number("timing.control_period_s", 0.0, 10.0, lo_open=True),
+        control_period_s=period,
         horizon_steps=horizon,
         max_estimate_age_s=cfg.number("timing.max_estimate_age_s", 0.0, 10.0, lo_open=True),
         max_proposal_age_s=cfg.number("timing.max_proposal_age_s", 0.0, 10.0, lo_open=True),
-        deadline_ms=cfg.number("timing.deadline_ms", 0.0, 10_000.0, lo_open=True),
-        actuation_latency_s=cfg.number("timing.actuation_latency_s", 0.0, 10.0),
+        deadline_ms=deadline_ms,
+        actuation_latency_s=latency,
+        switch_jitter_s=jitter,
+        deadman_timeout_s=cfg.number("timing.deadman_timeout_s", 0.0, 5.0, lo_open=True),
         taylor_order=cfg.integer("verification.taylor_order", 1, 6),
         bernstein_order=cfg.integer("verification.bernstein_order", 1, 10),
         mode=cfg.choice("verification.mode", ("optimized", "polar")),
         substeps=substeps,
-        engine=cfg.choice("verification.engine", ("affine", "taylor")),
+        engine=engine,
         max_generators=cfg.integer("verification.max_generators", 1, 256),
         split_dims=_split_dims(cfg),
         plan_steps=cfg.integer("verification.plan_steps", horizon, 400),
         engaged_steps=cfg.integer("verification.engaged_steps", 0, 10_000),
         require_held_plan=_flag(cfg, "verification.require_held_plan"),
+        hysteresis_steps=cfg.integer("verification.hysteresis_steps", 0, 400),
         observation_noise=cfg.numbers("verification.observation_noise", N_STATES, 0.0, 10.0),
         fallbacks=fallbacks,
     )
