@@ -87,6 +87,27 @@ def _median_seconds(function, runs: int) -> tuple[float, float]:
     return statistics.median(wall), statistics.median(cpu)
 
 
+def _paired_medians(functions: dict, runs: int, blocks: int) -> dict:
+    """{name: (wall median, CPU median)} of `runs` calls of each function, timed in
+    `blocks` alternating blocks (A B A B ...: load that drifts during the run hits both
+    modes alike), after one warm-up call each."""
+    for function in functions.values():
+        function()
+    wall: dict = {name: [] for name in functions}
+    cpu: dict = {name: [] for name in functions}
+    per_block = max(runs // blocks, 1)
+    for _ in range(blocks):
+        for name, function in functions.items():
+            for _ in range(per_block):
+                start, start_cpu = time.perf_counter(), time.process_time()
+                function()
+                wall[name].append(time.perf_counter() - start)
+                cpu[name].append(time.process_time() - start_cpu)
+    return {
+        name: (statistics.median(wall[name]), statistics.median(cpu[name])) for name in functions
+    }
+
+
 def _boxes(seed: int, n_inputs: int, count: int, half_width: float):
     centre = np.random.default_rng(seed).uniform(-1.0, 1.0, size=(count, n_inputs))
     return centre - half_width, centre + half_width
@@ -106,7 +127,7 @@ def _check_sound(network: Network, lo, hi, lower, upper, seed: int) -> bool:
 
 
 def _actor_rows(quick: bool) -> tuple[list[str], dict[str, float]]:
-    runs_one, runs_batch = (30, 3) if quick else (300, 9)
+    runs_one, runs_batch = (30, 3) if quick else (600, 9)
     rows = []
     figures: dict[str, float] = {}
     for width in (64, 256):
@@ -116,24 +137,38 @@ def _actor_rows(quick: bool) -> tuple[list[str], dict[str, float]]:
         ibp_lo, ibp_hi = interval_bounds(network, lo, hi)
         for taylor_order, bernstein_order in ((2, 1), (2, 2)):
             widths = {}
-            times = {}
             sound = True
+            modes = {}
             for mode in ("optimized", "polar"):
                 settings = NetworkReachSettings(taylor_order, bernstein_order, mode)
+                modes[mode] = settings
                 lower, upper = network_output_bounds(network, lo, hi, settings)
                 sound &= _check_sound(network, lo, hi, lower, upper, 3)
                 widths[mode] = upper - lower
-                batch_runs = (
-                    runs_batch if bernstein_order == 1 else (3 if mode == "optimized" else 1)
+            # both modes in alternating blocks of the same run (fair under a drifting load)
+            one = _paired_medians(
+                {m: partial(network_output_bounds, network, lo1, hi1, s) for m, s in modes.items()},
+                runs_one,
+                blocks=3,
+            )
+            if bernstein_order == 1:
+                batch = _paired_medians(
+                    {
+                        m: partial(network_output_bounds, network, lo, hi, s)
+                        for m, s in modes.items()
+                    },
+                    runs_batch,
+                    blocks=3,
                 )
-                times[mode] = (
-                    _median_seconds(
-                        partial(network_output_bounds, network, lo1, hi1, settings), runs_one
-                    ),
-                    _median_seconds(
-                        partial(network_output_bounds, network, lo, hi, settings), batch_runs
-                    ),
-                )
+            else:  # the generic path is slow: fewer runs
+                batch = {
+                    m: _median_seconds(
+                        partial(network_output_bounds, network, lo, hi, s),
+                        3 if m == "optimized" else 1,
+                    )
+                    for m, s in modes.items()
+                }
+            times = {mode: (one[mode], batch[mode]) for mode in modes}
             ibp_ratio = float(np.mean((ibp_hi - ibp_lo) / widths["optimized"]))
             polar_ratio = float(np.mean(widths["polar"] / widths["optimized"]))
             no_wider = bool(np.all(widths["optimized"] <= widths["polar"] * (1 + 1e-9)))
@@ -169,14 +204,13 @@ def _variant_rows(quick: bool) -> list[str]:
     and the exact chord error from the symbol count), and POLAR with other sampling steps."""
     from shield.reach.nn_reach import OPTIMIZED_MAX_NEW_SYMBOLS
 
-    runs = 3 if quick else 7
+    runs = 3 if quick else 6
     rows = []
     lo, hi = _boxes(2, 8, N_BATCH, HALF_WIDTH)
     for width in (64, 256):
         network = random_network(0, (8, width, width, 4), ("relu", "relu", "tanh"))
         optimized = NetworkReachSettings(2, 1, "optimized")
         opt_lo, opt_hi = network_output_bounds(network, lo, hi, optimized)
-        opt_time = _median_seconds(partial(network_output_bounds, network, lo, hi, optimized), runs)
         variants = [
             (f"polar, cap {OPTIMIZED_MAX_NEW_SYMBOLS} (as optimized), m = 32",
              NetworkReachSettings(2, 1, "polar", max_new_symbols=OPTIMIZED_MAX_NEW_SYMBOLS)),
@@ -186,9 +220,16 @@ def _variant_rows(quick: bool) -> list[str]:
         ]  # fmt: skip
         for label, settings in variants:
             pol_lo, pol_hi = network_output_bounds(network, lo, hi, settings)
-            pol_time = _median_seconds(
-                partial(network_output_bounds, network, lo, hi, settings), runs
+            # each variant timed against the optimized mode in alternating blocks
+            paired = _paired_medians(
+                {
+                    "polar": partial(network_output_bounds, network, lo, hi, settings),
+                    "optimized": partial(network_output_bounds, network, lo, hi, optimized),
+                },
+                runs,
+                blocks=3,
             )
+            pol_time, opt_time = paired["polar"], paired["optimized"]
             ratio = float(np.mean((pol_hi - pol_lo) / (opt_hi - opt_lo)))
             no_wider = bool(np.all(opt_hi - opt_lo <= (pol_hi - pol_lo) * (1 + 1e-9)))
             rows.append(
@@ -293,7 +334,9 @@ def main(argv: list[str] | None = None) -> int:
     runs = (
         "quick: 30 / 3"
         if quick
-        else "300 (one box) / 9 (1,000 boxes at D=1; at D=2: 3 optimized, 1 polar)"
+        else "600 (one box) / 9 (1,000 boxes at D=1; at D=2: 3 optimized, 1 polar) / 6 (the"
+        " POLAR variants); one box, D=1 and the variants: the two modes timed in 3 alternating"
+        " blocks of the same run"
     )
     lines = [
         "# nn-bounds benchmark",
@@ -310,8 +353,10 @@ def main(argv: list[str] | None = None) -> int:
         " processes; ratios within one run are fairer.",
         "- Problem: random seeded actor 8 -> W relu -> W relu -> 4 tanh, input boxes of half-width"
         f" {HALF_WIDTH}, centres uniform in [-1, 1]^8; 1 box and a batch of {N_BATCH} boxes.",
-        "- K = Taylor order, D = Bernstein order. D = 1 keeps every model linear (fast path"
-        " `nn_linear`); D = 2 is the generic Taylor-model path.",
+        "- K = Taylor order, D = Bernstein order. D = 1 keeps every model linear: the optimized"
+        " mode runs the fused path `nn_linear_fast` (few numpy calls per layer, per-network"
+        " arrays cached; same bounds as `nn_linear` up to rounding terms), the POLAR mode"
+        " `nn_linear` as before; D = 2 is the generic Taylor-model path in both modes.",
         "- Modes. polar = PLAIN POLAR, the paper's baseline: every neuron (stable or not) gets the"
         " Bernstein fit and the paper's sampled error bound BernErr (m = 32 cell centres),"
         " made rigorous with the true Lipschitz constant of act - fit; I = [-eps, eps]; every"
@@ -381,7 +426,14 @@ def main(argv: list[str] | None = None) -> int:
         "",
         "Notes: the POLAR mode's cost is the fit and the m-point sampling of every neuron of"
         " every box (and one symbol per neuron); the optimized mode fits only the straddling"
-        " ReLU neurons and samples none."
+        " ReLU neurons and samples none. At D = 1 the optimized mode also runs the fused path"
+        " `shield.reach.nn_linear_fast` (fewer, fused numpy calls per layer; boxes in"
+        " L2-sized chunks: 81 for 2x64, 16 for 2x256); the POLAR mode keeps the general"
+        " `nn_linear` path unchanged, so the speed-up is the optimized mode doing less work per"
+        " call, not a slower baseline. For comparison, the run of 2026-12-13 14:31 UTC (before"
+        " `nn_linear_fast`, same script but sequential blocks of 300 one-box runs): 2x64 one box"
+        " 0.217 ms opt / 0.511 ms polar (2.35x), 1,000 boxes 63.5 / 323.4 ms wall (5.09x);"
+        " 2x256 one box 0.409 / 1.867 ms (4.56x), 1,000 boxes 256.6 / 1562.9 ms (6.09x)."
         " Fresh symbols stay sparse (one owning neuron each) until the next affine map, which"
         " turns them into scaled columns of W instead of a matrix product over more columns:"
         " that, not the cap, is what makes the 2x256 batch fast. On small sigmoid/tanh"

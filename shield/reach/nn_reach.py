@@ -35,7 +35,10 @@ which keeps its coefficients well conditioned (the normalisation is Taylor-model
 order 1 (a line) is composed in powers of y. With `symbolic` (default), each fitted neuron's
 error interval becomes a new symbol (POLAR-Express's symbolic remainder). Order 1 with
 inputs of degree <= 1 keeps every model linear and runs the fused fast path
-`shield.reach.nn_linear` (same rules, fewer numpy calls).
+`shield.reach.nn_linear` (same rules, fewer numpy calls); `network_output_bounds` in optimized
+mode at order 1 runs the still more fused `shield.reach.nn_linear_fast` (same bounds up to
+rounding terms; what one box pays for is numpy calls), falling back to `nn_linear` where that
+path does not decide (invalid box, non-finite bound, symbol cap exceeded).
 Non-finite pre-activation bounds (overflow) give non-finite remainders, so that every later
 bound is non-finite and a caller's `is_finite` check turns the result into "unknown".
 """
@@ -46,7 +49,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shield.reach import nn_linear, nn_linear_paths, rounding
+from shield.reach import nn_linear, nn_linear_fast, nn_linear_paths, rounding
 from shield.reach.arithmetic import add_constant, affine, relayout, scale
 from shield.reach.bernstein import MAX_ORDER, fit_unchecked
 from shield.reach.bounds import bound
@@ -167,6 +170,14 @@ def network_output_bounds(
     than a polynomial fit. Returns (lower, upper), each (*batch, n_outputs); non-finite
     entries mean "no bound" (see `shield.reach.bounds.is_finite`).
     """
+    if settings.bernstein_order == 1 and settings.mode == "optimized":
+        # the fused path (one box and small batches pay for numpy calls); None: it does not
+        # decide (invalid box, non-finite bound, symbol cap), the general path does
+        fast = nn_linear_fast.fast_output_bounds(
+            network, lo, hi, settings.symbolic, settings.symbol_cap, settings.sampling_steps
+        )
+        if fast is not None:
+            return fast
     lo, hi = check_box(lo, hi, network.n_inputs)
     if settings.bernstein_order == 1:
         return nn_linear_paths.bounds_linear(network, lo, hi, settings)
