@@ -1,6 +1,7 @@
 """Shield decision latency and false-veto rate (issue 7).
 
-`python -m benchmarks shield [--decisions N]` writes benchmarks/results/shield.md.
+`python -m benchmarks shield [--decisions N] [--output FILE]` writes benchmarks/results/shield.md
+(or FILE), keeping its hand-written "## " sections.
 
 Realistic inputs: states along simulated docking runs of the shipped policy from the
 operational profile, each turned into an observation interval of perception-like half-widths
@@ -161,6 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     count = int(_option(argv, "--decisions", "1000"))
     baseline = int(_option(argv, "--baseline-decisions", "0"))
     checked = int(_option(argv, "--false-veto-max", "200"))
+    output = Path(_option(argv, "--output", str(RESULTS)))
     torch.set_num_threads(1)
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
@@ -224,7 +226,10 @@ def main(argv: list[str] | None = None) -> int:
         "checked on a random subset of the vetoes. Neutral unverified: no candidate verified "
         "(or the deadline passed): neutral and an alarm.",
     ]
-    RESULTS.write_text("\n".join(lines) + "\n")
+    # hand-written "## " sections (earlier work, notes) survive a re-run
+    previous = output.read_text() if output.exists() else ""
+    kept = previous[previous.index("\n## ") :] if "\n## " in previous else ""
+    output.write_text("\n".join(lines) + "\n" + kept)
     print("\n".join(lines))
     return 0
 

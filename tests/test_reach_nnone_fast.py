@@ -92,8 +92,10 @@ def test_fast_path_is_sound_and_inside_the_general_path(problem) -> None:
         outputs = network_forward(network, _samples(lo[box], hi[box], rng))
         _assert_contains(fast[0][box], fast[1][box], outputs)
         _assert_contains(polar[0][box], polar[1][box], outputs)
-    # ReLU-only hidden layers: eq. 6 and the exact chord error are never wider than POLAR
-    if set(activations[:-1]) <= {"relu"}:
+    # ReLU-only hidden layers, symbolic remainders (the default, as POLAR's): eq. 6 and the
+    # exact chord error are never wider than POLAR (with interval remainders they can be:
+    # POLAR keeps every neuron's error as a symbol)
+    if symbolic and set(activations[:-1]) <= {"relu"}:
         width = fast[1] - fast[0]
         assert np.all(width <= (polar[1] - polar[0]) * (1 + 1e-9) + 1e-12)
 

@@ -122,3 +122,30 @@ def test_directed_helpers_bound_the_exact_result(a: float, b: float) -> None:
         exact_prod = Fraction(a) * Fraction(b)
         assert Fraction(float(rounding.mul_down(a, b))) <= exact_prod
         assert exact_prod <= Fraction(float(rounding.mul_up(a, b)))
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    value=st.one_of(
+        st.floats(min_value=0.0, max_value=1e300, allow_nan=False),
+        st.floats(min_value=0.0, max_value=1e-300, allow_subnormal=True),
+        st.sampled_from([0.0, 5e-324, 1e-320, 2.2250738585072014e-308, 1.0, 1.0 + 2**-52]),
+    ),
+    n_ops=st.integers(min_value=0, max_value=4096),
+    n_underflow=st.one_of(st.none(), st.integers(min_value=0, max_value=64)),
+)
+def test_inflate_nonneg_bounds_value_times_one_plus_gamma_plus_the_underflow_floor(
+    value: float, n_ops: int, n_underflow: int | None
+) -> None:
+    """Checked with exact rationals: the inflated value is >= v (1 + gamma(n + 2)) + k ETA."""
+    inflated = float(rounding.inflate_nonneg(np.float64(value), n_ops, n_underflow))
+    k = (n_ops + 1) if n_underflow is None else n_underflow
+    target = Fraction(value) * (1 + Fraction(rounding.gamma(n_ops + 2))) + k * Fraction(
+        rounding.ETA
+    )
+    assert Fraction(inflated) >= target
+
+
+def test_inflate_nonneg_keeps_infinity_and_nan() -> None:
+    out = rounding.inflate_nonneg(np.array([np.inf, np.nan, 0.0]), 3)
+    assert out[0] == np.inf and np.isnan(out[1]) and out[2] > 0.0

@@ -189,6 +189,13 @@ def interval_power(lo: np.ndarray, hi: np.ndarray, k: int) -> tuple[np.ndarray, 
     return p_lo, p_hi
 
 
+@cache
+def _inflation_factor(n_ops: int) -> float:
+    """A float F >= (1 + gamma(n_ops + 2)) (1 + 4 U): inflate_nonneg's one multiplier."""
+    one_plus_gamma = float(np.nextafter(1.0 + gamma(n_ops + 2), _POS_INF))
+    return float(np.nextafter(one_plus_gamma * (1.0 + 4.0 * U), _POS_INF))
+
+
 def inflate_nonneg(
     values: np.ndarray | float, n_ops: int, n_underflow: int | None = None
 ) -> np.ndarray:
@@ -198,10 +205,16 @@ def inflate_nonneg(
     and products with at most ``n_ops`` roundings along any path; then its relative error is
     at most ``gamma(n_ops)``, plus one underflow (ETA) per product (``n_underflow``, default
     ``n_ops + 1``).
+
+    One multiply and one add, rounded to nearest, with no explicit outward steps: with
+    k = n_underflow, F >= (1 + g)(1 + 4U) (g = gamma(n_ops + 2)) and v >= 0,
+    p = fl(v F) >= v F (1 - U) - ETA/2 (relative error, or half an ETA on underflow) and
+    fl(p + (k + 1) ETA) >= (p + (k + 1) ETA)(1 - U) (sums of non-negatives are exact when
+    subnormal), so the result is >= v (1 + g)(1 + 4U)(1 - U)^2 + (k ETA + ETA/2)(1 - U)
+    >= v (1 + g) + k ETA, since (1 + 4U)(1 - U)^2 >= 1 and ETA/2 (1 - U) >= k ETA U.
     """
-    factor = 1.0 + gamma(n_ops + 2)
-    floor = float((n_ops + 1) if n_underflow is None else n_underflow) * ETA
-    return np.nextafter(np.nextafter(np.multiply(values, factor), _POS_INF) + floor, _POS_INF)
+    floor = float(((n_ops + 1) if n_underflow is None else n_underflow) + 1) * ETA
+    return np.multiply(values, _inflation_factor(n_ops)) + floor
 
 
 def abs_sum_up(x: np.ndarray, axis: int = -1) -> np.ndarray:

@@ -98,43 +98,22 @@ def candidate_rows(
 
 
 def row_groups(shield, rows: list[Row]) -> list:
-    """[(network, noise, feedback or None, rows)]: the batches that verify `rows`.
-
-    With fast_reach's affine `feedback` rows: ONE batch, the observation error bound the
-    elementwise max of observation_noise and every feedback fallback's (sound for each
-    law, conservative for the policy). Without: the policy's batch, plus one batch per
-    feedback fallback with its law as an exact ReLU network and its own noise.
-    """
-    import inspect
-
-    from shield.runtime.fast_reach import fast_reach
-    from shield.runtime.feedback import feedback_network
-
+    """[(network, noise, feedback, rows)]: ONE batch verifies `rows`, fast_reach's affine
+    `feedback` rows carrying the feedback laws; the observation error bound is the
+    elementwise max of observation_noise and every feedback fallback's (sound for each law,
+    conservative for the policy)."""
     feedback_rows = [r for r in rows if r.later is None and r.fallback is not None]
-    if "feedback" in inspect.signature(fast_reach).parameters:
-        noise = shield.settings.noise_array
-        for r in feedback_rows:
-            noise = np.maximum(noise, np.asarray(r.fallback.observation_noise))  # type: ignore[union-attr]
-        gain = np.zeros((len(rows), 4, 8))
-        offset = np.zeros((len(rows), 4))
-        for k, r in enumerate(rows):
-            if r.later is None and r.fallback is not None:
-                gain[k], offset[k] = r.fallback.gain, r.fallback.offset
-        # verified with a hair more than the configured bound, so that an estimate exactly at
-        # it (its interval's rounding included) still lets a committed law go on
-        return [(shield.network, noise * (1.0 + NOISE_SLACK), (gain, offset), rows)]
-    groups = [(shield.network, shield.settings.noise_array, None,
-               [r for r in rows if r not in feedback_rows])]  # fmt: skip
-    for f in shield.settings.fallbacks:
-        own = [r for r in feedback_rows if r.fallback is f]
-        if own:
-            law = shield._feedback_networks.get(f.name)
-            if law is None:
-                law = feedback_network(np.asarray(f.gain), np.asarray(f.offset))
-                shield._feedback_networks[f.name] = law
-            noise = np.asarray(f.observation_noise, dtype=float) * (1.0 + NOISE_SLACK)
-            groups.append((law, noise, None, own))
-    return groups
+    noise = shield.settings.noise_array
+    for r in feedback_rows:
+        noise = np.maximum(noise, np.asarray(r.fallback.observation_noise))  # type: ignore[union-attr]
+    gain = np.zeros((len(rows), 4, 8))
+    offset = np.zeros((len(rows), 4))
+    for k, r in enumerate(rows):
+        if r.later is None and r.fallback is not None:
+            gain[k], offset[k] = r.fallback.gain, r.fallback.offset
+    # verified with a hair more than the configured bound, so that an estimate exactly at
+    # it (its interval's rounding included) still lets a committed law go on
+    return [(shield.network, noise * (1.0 + NOISE_SLACK), (gain, offset), rows)]
 
 
 def verify_group(
@@ -149,8 +128,6 @@ def verify_group(
 ) -> list[Check]:
     """Verify one group's rows from the box (bisected along split_dims) in ONE batch; with
     `starts`, each row from its own box (a tail row: its held command from step 2 on)."""
-    import inspect
-
     from shield.runtime.fast_reach import fast_reach
 
     if starts is None:
@@ -188,9 +165,7 @@ def verify_group(
         use_network = np.array([r.later is None for r in sub_rows])
     target = np.array([r.steps - int(tails[k]) for k, r in zip(usable, sub_rows, strict=True)])
     steps = int(target.max())
-    extra = {}
-    if "row_steps" in inspect.signature(fast_reach).parameters:
-        extra["row_steps"] = np.repeat(target, pieces)
+    extra = {"row_steps": np.repeat(target, pieces)}
     if feedback is not None:
         gain, offset = feedback[0][usable], feedback[1][usable]
         extra["feedback"] = (np.repeat(gain, pieces, axis=0), np.repeat(offset, pieces, axis=0))

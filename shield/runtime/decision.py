@@ -143,12 +143,15 @@ class Shield(PlanBook):
         self._plans_before: list[Plan] = []  # the plans as this decision found them
         self._committed_now = False  # set by _commit, consumed by _finish
         self._engaged_left = 0  # periods the engaged fallback keeps control (engaged_steps)
-        self._feedback_networks: dict = {}
         # scheduled actuation (actuation.py): every command acts from now + latency
         self.scheduled = settings.actuation_latency_s > 0.0
         self.schedule = ActuationSchedule(settings.deadman_timeout_s)
         # a held plan covers one period fewer when its switches jitter (actuation.py, 2.)
         self._jitter_steps = int(self.scheduled and settings.switch_jitter_s > 0.0)
+        if settings.engine == "affine":  # the one-time tracing now, not in the first decision
+            from shield.runtime.fast_reach import warm_up
+
+            warm_up(self.dynamics, self.fast_settings)
 
     def reset(self) -> None:
         """Forget what earlier decisions committed and sent (a new mission, or unrelated
