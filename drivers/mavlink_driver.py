@@ -175,7 +175,8 @@ class VehicleDriver(Protocol):
 
     start()/stop() (or `with`) run the I/O loop in a background thread.
     submit_command(...) -> None if taken, else the rejection reason (the gate then holds
-      neutral). stamp: monotonic creation time of the command [s], default now.
+      neutral). stamp: monotonic creation time of the command [s], default now; apply_at:
+      when it is to start acting [monotonic s] (held and sent then), None = at once.
     wait_heartbeat(timeout_s) -> the vehicle's heartbeat, or raises DriverError.
     arm()/disarm()/set_mode(name_or_number): COMMAND_LONG with COMMAND_ACK checked; raise
       CommandRefusedError / CommandTimeoutError.
@@ -194,7 +195,13 @@ class VehicleDriver(Protocol):
     def __exit__(self, *exc: object) -> None: ...
 
     def submit_command(
-        self, surge: float, sway: float, heave: float, yaw: float, stamp: float | None = None
+        self,
+        surge: float,
+        sway: float,
+        heave: float,
+        yaw: float,
+        stamp: float | None = None,
+        apply_at: float | None = None,
     ) -> str | None: ...
 
     def wait_heartbeat(self, timeout_s: float) -> VehicleHeartbeat: ...
