@@ -187,5 +187,9 @@ def test_random_linear_systems_contain_exact_flow(a, b, centre, radius, u) -> No
             )
         start += piece.duration
     width = np.ptp(exact(period)[:4], axis=0)
-    # time truncation (order 4, h = 0.25 s) costs about h^5 / 5! e^h per sub-step
-    assert np.all(end_hi[0] - end_lo[0] <= 1.05 * width + 1e-3 * (1.0 + np.abs(end_hi[0])))
+    # time truncation (order 4, h = 0.25 s) costs about (|A| h)^5 / 5! e^(|A| T) |x| per
+    # sub-step (|A| the max-row-sum norm: up to 3 here, where the flow grows like e^(3 t))
+    norm, h = np.abs(A).sum(axis=1).max(), period / 2
+    truncation = 2 * (norm * h) ** 5 / 120 * np.exp(norm * period)
+    slack = (1e-3 + truncation) * (1.0 + np.abs(end_hi[0]))
+    assert np.all(end_hi[0] - end_lo[0] <= 1.05 * width + slack)

@@ -50,13 +50,14 @@ import numpy as np
 
 from shield.reach import rounding
 from shield.reach.interval_propagation import interval_activation, interval_output_map
-from shield.reach.nn_linear import _order_one_fits
+from shield.reach.nn_linear_chord import chord_fit
 from shield.reach.nn_linear_plan import LayerPlan, error_coefficients, network_plan
 
 if TYPE_CHECKING:
     from shield.reach.network import Network
 
-__all__ = ["fast_output_bounds"]
+#: the layer steps are shared with `nn_linear_propagate` (propagate_network's fused path)
+__all__ = ["fast_output_bounds", "relu_fit", "smooth_fit", "fresh_symbols"]
 
 #: (-1, 1) over the leading axis: w + (-c, c) = (w - c, w + c)
 _SIGNS = np.array([-1.0, 1.0]).reshape(2, 1, 1)
@@ -277,10 +278,58 @@ def _activation(
 ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray] | None] | None:
     """act(models) with order-1 fits, G rewritten in place: (G, v, fresh) for the following
     affine map (v: module docstring). None: a non-finite bound or too many fresh symbols."""
+    if name != "relu":
+        fit = smooth_fit(name, G, rad, -bounds[0], bounds[1], n_cells)
+        if fit is None:
+            return None
+        _, sub_abs, error, carried = fit
+        fresh = None
+        if symbolic:
+            fresh = fresh_symbols(None, error, cap)
+            if fresh is None:
+                return None
+            v = sub_abs + error
+        else:
+            carried = rounding.add_up(carried, error)
+            v = sub_abs
+        # v = r' (1 + 3 gamma_A) + gamma_A (s + e)
+        v *= following.gamma
+        v += carried * following.radius_factor
+        return G, v, fresh
+    fit = relu_fit(G, rad, bounds)
+    if fit is None:
+        return None
+    T, fitted = fit
+    fresh = None
+    if symbolic:
+        fresh = fresh_symbols(fitted, T[4], cap)
+        if fresh is None:
+            return None
+        if fresh[0].shape[0] == 0:
+            fresh = None
+        # v = r' (1 + 3 gamma_A) + gamma_A (s + e)
+        coefficients = following.v_coefficients
+    else:
+        # the error joins the radius: r' = lam r + e, used only in v = r' (1 + 3 gamma_A) +
+        # gamma_A s (whose evaluation the next map's q rounding covers)
+        coefficients = following.v_coefficients_no_symbols
+    v = (coefficients @ T.reshape(5, -1)).reshape(rad.shape)
+    return G, v, fresh
+
+
+def relu_fit(
+    G: np.ndarray, rad: np.ndarray, bounds: np.ndarray
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """ReLU of the models (eq. 6, order-1 chords), G (C, R, N) rewritten in place to
+    lam G + mu / 2 (fitted neurons; lam 1 active, 0 inactive); rad (R, N) the radius q of the
+    pre-activation models, bounds = (-lo, hi) (2, R, N).
+
+    Returns (T, fitted): T (5, R, N) the rows b - a, mu = -lam a, s = sum |g'|, r' = lam r
+    (rounded to nearest; its rounding is in the error), e (the fitted neurons' error radius:
+    the true one is at most e + error_floor(C)); fitted (R, N) bool. None: a non-finite bound.
+    """
     neg_lo, hi = bounds
     C = G.shape[0]
-    if name != "relu":
-        return _smooth_activation(name, following, G, rad, -neg_lo, hi, symbolic, cap, n_cells)
     # rows of T (5, R, N): b - a, mu = -lam a, s = sum |g'|, r' = lam r, e (the error); the
     # error and v are each ONE product of a constant vector with T
     T = _empty((5,) + rad.shape)
@@ -310,44 +359,25 @@ def _activation(
     # (|c'| <= s, |shift| = mu / 2); their scaling makes the float dot product an upper
     # bound of the exact one; the ETAs (error_floor) join the next map's radius
     total = error_coefficients(C) @ T[:4].reshape(4, -1)
-    error = T[4]
-    _multiply(total.reshape(rad.shape), fitted, error)
-    fresh = None
-    if symbolic:
-        fresh = _fresh_symbols(fitted, error, cap)
-        if fresh is None:
-            return None
-        if fresh[0].shape[0] == 0:
-            fresh = None
-        # v = r' (1 + 3 gamma_A) + gamma_A (s + e)
-        coefficients = following.v_coefficients
-    else:
-        # the error joins the radius: r' = lam r + e, used only in v = r' (1 + 3 gamma_A) +
-        # gamma_A s (whose evaluation the next map's q rounding covers)
-        coefficients = following.v_coefficients_no_symbols
-    v = (coefficients @ T.reshape(5, -1)).reshape(rad.shape)
-    return G, v, fresh
+    _multiply(total.reshape(rad.shape), fitted, T[4])
+    return T, fitted
 
 
-def _smooth_activation(
-    name: str,
-    following: LayerPlan,
-    G: np.ndarray,
-    rad: np.ndarray,
-    lo: np.ndarray,
-    hi: np.ndarray,
-    symbolic: bool,
-    cap: int | None,
-    n_cells: int,
-) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray] | None] | None:
-    """tanh / sigmoid: every neuron a line with the tight sampled error (nn_linear)."""
+def smooth_fit(
+    name: str, G: np.ndarray, rad: np.ndarray, lo: np.ndarray, hi: np.ndarray, n_cells: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """tanh / sigmoid: every neuron a line with the tight sampled error (`chord_fit`), G
+    (C, R, N) rewritten in place to lam G + shift; rad (R, N) the radius q, [lo, hi] the
+    bounds of the pre-activation models.
+
+    Returns (lam, s, e, r'), each (R, N): s = sum |g'| (floats), e an upper bound of the fit
+    and rounding error radius, r' = up(|lam| q). None: a non-finite bound.
+    """
     if not math.isfinite(_add_reduce(hi - lo, None)):
         return None
     C = G.shape[0]
     shape = lo.shape
-    lam, mu, err_lo, err_hi = _order_one_fits(
-        name, lo.reshape(-1), hi.reshape(-1), False, n_cells=n_cells
-    )
+    lam, mu, err_lo, err_hi = chord_fit(name, lo.reshape(-1), hi.reshape(-1), n_cells)
     lam, mu = lam.reshape(shape), mu.reshape(shape)
     err_lo, err_hi = err_lo.reshape(shape), err_hi.reshape(shape)
     centre = 0.5 * (err_lo + err_hi)
@@ -359,22 +389,10 @@ def _smooth_activation(
     op_error = rounding.single_op_error(sub_abs + _abs(G[0]) + _abs(shift), C + 3)
     error = rounding.add_up(half, op_error)
     carried = rounding.mul_up(_abs(lam), rad)
-    fresh = None
-    if symbolic:
-        fresh = _fresh_symbols(None, error, cap)
-        if fresh is None:
-            return None
-        v = sub_abs + error
-    else:
-        carried = rounding.add_up(carried, error)
-        v = sub_abs
-    # v = r' (1 + 3 gamma_A) + gamma_A (s + e)
-    v *= following.gamma
-    v += carried * following.radius_factor
-    return G, v, fresh
+    return lam, sub_abs, error, carried
 
 
-def _fresh_symbols(
+def fresh_symbols(
     fitted: np.ndarray | None, error: np.ndarray, cap: int | None
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """(owner (S, R), value (S, R)): each fitted neuron's error a new symbol, consecutive

@@ -65,8 +65,9 @@ class NetworkPlan:
     n_inputs: int
 
 
-#: Plans by id(network), with the network kept to check identity (at most _MAX_PLANS).
-_PLANS: dict[int, tuple[Network, NetworkPlan]] = {}
+#: Plans by (id(network), input columns), with the network kept to check identity (at most
+#: _MAX_PLANS).
+_PLANS: dict[tuple[int, int], tuple[Network, NetworkPlan]] = {}
 _MAX_PLANS = 32
 
 
@@ -125,27 +126,29 @@ def layer_plan(layer: Layer, max_columns: int, previous: LayerPlan | None) -> La
     )
 
 
-def network_plan(network: Network) -> NetworkPlan:
-    """The network's plan (made on first use, then cached)."""
-    cached = _PLANS.get(id(network))
+def network_plan(network: Network, input_columns: int | None = None) -> NetworkPlan:
+    """The network's plan (made on first use, then cached) for input models of at most
+    `input_columns` columns (constant, monomials and symbols; None: a box's n_inputs + 1)."""
+    n = network.n_inputs
+    # columns of the input models: constant + inputs (a box), or the given models' columns
+    max_columns = n + 1 if input_columns is None else int(input_columns)
+    key = (id(network), max_columns)
+    cached = _PLANS.get(key)
     if cached is not None and cached[0] is network:
         return cached[1]
-    n = network.n_inputs
     layers = []
-    # columns of the input models: constant + inputs, then at most one symbol per neuron of
-    # every earlier hidden layer
-    max_columns = n + 1
     previous = None
     for layer in network.layers:
         previous = layer_plan(layer, max_columns, previous)
         layers.append(previous)
+        # then at most one symbol per neuron of every earlier layer
         max_columns += layer.n_outputs
     widest = max(layer.n_outputs for layer in network.layers)
     chunk = min(max(CHUNK_BYTES // (8 * widest * (n + 1 + widest // 4)), 16), 512)
     plan = NetworkPlan(tuple(layers), chunk, n)
     if len(_PLANS) >= _MAX_PLANS:
         _PLANS.clear()
-    _PLANS[id(network)] = (network, plan)
+    _PLANS[key] = (network, plan)
     return plan
 
 

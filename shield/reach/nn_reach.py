@@ -38,7 +38,10 @@ inputs of degree <= 1 keeps every model linear and runs the fused fast path
 `shield.reach.nn_linear` (same rules, fewer numpy calls); `network_output_bounds` in optimized
 mode at order 1 runs the still more fused `shield.reach.nn_linear_fast` (same bounds up to
 rounding terms; what one box pays for is numpy calls), falling back to `nn_linear` where that
-path does not decide (invalid box, non-finite bound, symbol cap exceeded).
+path does not decide (invalid box, non-finite bound, symbol cap exceeded); `propagate_network`
+there (the runtime shield's per-step call) runs `shield.reach.nn_linear_propagate`, the same
+fused layer steps on the models (same output layout and symbols, equal up to rounding terms),
+with the same fallback.
 Non-finite pre-activation bounds (overflow) give non-finite remainders, so that every later
 bound is non-finite and a caller's `is_finite` check turns the result into "unknown".
 """
@@ -49,7 +52,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shield.reach import nn_linear, nn_linear_fast, nn_linear_paths, rounding
+from shield.reach import nn_linear, nn_linear_fast, nn_linear_paths, nn_linear_propagate, rounding
 from shield.reach.arithmetic import add_constant, affine, relayout, scale
 from shield.reach.bernstein import MAX_ORDER, fit_unchecked
 from shield.reach.bounds import bound
@@ -147,9 +150,12 @@ def propagate_network(
             f"input models have batch shape {input_tm.shape}, the network takes "
             f"{network.n_inputs} inputs"
         )
-    if settings.bernstein_order == 1 and input_tm.degree <= 1:
+    linear = settings.bernstein_order == 1 and input_tm.degree <= 1
+    # the fused path (what the runtime shield calls per step); None: it does not decide
+    tm = _fused_propagate(network, input_tm, settings) if linear else None
+    if tm is None and linear:
         tm = nn_linear_paths.propagate_linear(network, input_tm, settings)
-    else:
+    elif tm is None:
         tm = input_tm
         for layer in network.layers:
             tm = affine(layer.weight, tm, layer.bias)
@@ -158,6 +164,28 @@ def propagate_network(
         # u = scale * (NN(x) - offset)
         tm = scale(add_constant(tm, -network.output_offset), network.output_scale)
     return tm
+
+
+def _fused_propagate(
+    network: Network, input_tm: TaylorModel, settings: NetworkReachSettings
+) -> TaylorModel | None:
+    """`nn_linear_propagate.fast_propagate` (optimized mode, order 1, degree <= 1) as a
+    model, or None where the general order-1 path must decide."""
+    if settings.mode != "optimized":
+        return None
+    fast = nn_linear_propagate.fast_propagate(
+        network,
+        input_tm.data,
+        input_tm.rem_lo,
+        input_tm.rem_hi,
+        settings.symbolic,
+        settings.symbol_cap,
+        settings.sampling_steps,
+    )
+    if fast is None:
+        return None
+    data, rad = fast
+    return TaylorModel._unsafe(data, input_tm.n_coeffs, -rad, rad, input_tm.basis, input_tm.degree)
 
 
 def network_output_bounds(
