@@ -16,7 +16,8 @@ Actuation as the driver does it (Actuator): with scheduled actuation (actuation_
 0) each command starts acting at its apply_at plus a jitter inside switch_jitter_s, and the
 previous one acts until then; collisions are checked at every 20 ms substep, switches
 included. `--latency S` overrides actuation_latency_s (0: the proof's zero-latency model,
-commands acting at the decision).
+commands acting at the decision); `--boxes-start` verifies scheduled candidates from the
+switch window's boxes (correlated_start = false) instead of the estimate through a prefix.
 """
 
 from __future__ import annotations
@@ -257,6 +258,8 @@ def main() -> int:
     parser.add_argument("--jitter", type=float, default=None, help="override switch_jitter_s")
     parser.add_argument("--hysteresis", type=int, default=None,
                         help="override hysteresis_steps (scheduled actuation)")  # fmt: skip
+    parser.add_argument("--boxes-start", action="store_true",
+                        help="correlated_start = false (B* start boxes)")  # fmt: skip
     parser.add_argument("--output", type=Path, default=RESULTS)
     args = parser.parse_args(sys.argv[1:])
     from shield.runtime.settings import load_shield_settings
@@ -271,6 +274,8 @@ def main() -> int:
         settings = dataclasses.replace(settings, switch_jitter_s=args.jitter)
     if args.hysteresis is not None:
         settings = dataclasses.replace(settings, hysteresis_steps=args.hysteresis)
+    if args.boxes_start:
+        settings = dataclasses.replace(settings, correlated_start=False)
     rows, details = [], []
     started = time.perf_counter()
     cpu_started = time.process_time()
@@ -305,7 +310,8 @@ def main() -> int:
         f"{'' if args.plan_steps is None else f' --plan-steps {args.plan_steps}'}"
         f"{'' if args.latency is None else f' --latency {args.latency}'}"
         f"{'' if args.jitter is None else f' --jitter {args.jitter}'}"
-        f"{'' if args.hysteresis is None else f' --hysteresis {args.hysteresis}'}`; "
+        f"{'' if args.hysteresis is None else f' --hysteresis {args.hysteresis}'}"
+        f"{' --boxes-start' if args.boxes_start else ''}`; "
         f"wall {wall:.0f} s, CPU {cpu:.0f} s.",
         f"- Estimate: truth +- scale x {PERCEPTION_HALF_WIDTHS.tolist()}, mean within "
         f"{MEAN_OFFSET_FRACTION} half-widths of the truth; the actor proposes for the mean; "

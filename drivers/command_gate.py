@@ -43,6 +43,8 @@ __all__ = ["CommandGate", "GateOutput", "ScheduleSettings", "load_schedule_setti
 # A command stamped this far in the future is bad input (clock skew between processes on one
 # machine is zero for CLOCK_MONOTONIC; this only absorbs float noise).
 _FUTURE_TOLERANCE_S = 0.05
+# The dead-man's neutral goes out this long after the timeout (age > timeout_s, strictly).
+_STALE_MARGIN_S = 0.001
 # Scheduled commands held at once (the shield schedules one per period, L / T ahead).
 _MAX_PENDING = 16
 
@@ -208,6 +210,17 @@ class CommandGate:
         """The instant [s] the next scheduled command starts acting, None when none."""
         with self._lock:
             return self._pending[0].start if self._pending else None
+
+    def stale_at(self, now: float) -> float | None:
+        """The instant [s] the command forwarded now goes stale (a hair after ref + timeout),
+        None when nothing is forwarded or that instant has passed: the driver sends its
+        neutral then, not at the next periodic tick."""
+        with self._lock:
+            current, fresh_after = self._current, self._fresh_after
+        if current is None or current.stamp <= fresh_after:
+            return None
+        stale = current.ref + self.timeout_s + _STALE_MARGIN_S
+        return stale if stale > now else None
 
     def require_fresh_after(self, t: float) -> None:
         """Forget the held and scheduled commands; forward only commands stamped after t

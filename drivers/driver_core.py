@@ -130,36 +130,43 @@ class DriverCore:
     # -- scheduled application -------------------------------------------------------------
 
     def _arm_schedule_timer(self) -> None:
-        """Make sure a timer fires at the gate's next scheduled instant (one timer at a time;
-        it re-arms itself for the one after)."""
-        due = self.gate.next_due()
-        if due is None:
+        """Make sure a timer fires at the gate's next instant: the next scheduled command's
+        start, or the held command's dead-man expiry, whichever is first (one timer at a
+        time; it re-arms itself for the one after)."""
+        start, stale = self.gate.next_due(), self.gate.stale_at(time.monotonic())
+        if start is None and stale is None:
             return
+        scheduled = start is not None and (stale is None or start <= stale)
+        due = start if scheduled else stale
         with self._timer_lock:
             if self._timer is not None and self._timer_due == due:
                 return
             if self._timer is not None:
                 self._timer.cancel()
-            timer = threading.Timer(max(0.0, due - time.monotonic()), self._on_due, args=(due,))
+            timer = threading.Timer(
+                max(0.0, due - time.monotonic()), self._on_due, args=(due, scheduled)
+            )
             timer.daemon = True
             self._timer, self._timer_due = timer, due
             timer.start()
 
-    def _on_due(self, due: float) -> None:
-        """The timer: send the command that starts acting at `due` at that instant."""
+    def _on_due(self, due: float, scheduled: bool = True) -> None:
+        """The timer: at `due`, send the command that starts acting then (scheduled) or the
+        dead-man's neutral of a command that has just gone stale."""
         # a timed wait never returns early by more than clock rounding; never send before
         while (left := due - time.monotonic()) > 0:
             time.sleep(left)
         now = time.monotonic()
         if self._can_send():
             self._send_manual_control(now)
-            with self._state:
-                self._counters["scheduled_sends"] += 1
-                late = max(0.0, now - due)
-                if late > self._counters["schedule_max_late_s"]:
-                    self._counters["schedule_max_late_s"] = late
-                if late > self.gate.schedule.late_tolerance_s:  # outside what was assumed
-                    self._counters["schedule_late_sends"] += 1
+            if scheduled:
+                with self._state:
+                    self._counters["scheduled_sends"] += 1
+                    late = max(0.0, now - due)
+                    if late > self._counters["schedule_max_late_s"]:
+                        self._counters["schedule_max_late_s"] = late
+                    if late > self.gate.schedule.late_tolerance_s:  # outside what was assumed
+                        self._counters["schedule_late_sends"] += 1
         with self._timer_lock:
             if self._timer_due == due:
                 self._timer, self._timer_due = None, None

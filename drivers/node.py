@@ -13,12 +13,16 @@ Optional [node] table of the config file:
     mode = "MANUAL"          # set once the vehicle is first heard ("" = leave it)
     arm_on_start = false     # arm once the vehicle is first heard (retried every 2 s until
                              # acknowledged; never re-armed automatically after a disarm)
+    deadman_mode = "ALT_HOLD"  # asked for when approved commands stop (the dead-man fires),
+                             # the mode left asked back when they resume ("" = never;
+                             # drivers/deadman_hold.py)
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import threading
 import time
 from typing import Any
 
@@ -26,6 +30,7 @@ from bus import keys
 from bus.messages import Command, Telemetry
 from bus.node import NodeConfig, run_node
 from drivers.command_gate import load_schedule_settings
+from drivers.deadman_hold import DeadmanHold
 from drivers.mavlink_driver import DriverError, load_driver_settings, make_driver
 from drivers.telemetry import TelemetrySnapshot, mode_number
 
@@ -94,6 +99,17 @@ def _start_vehicle(driver: Any, mode: str, arm: bool) -> bool:
     return True
 
 
+def _request_mode(driver: Any, hold: DeadmanHold, name: str) -> None:
+    """Ask for a mode (a dead-man hold or its release), off the node's loop: set_mode waits
+    for the COMMAND_ACK."""
+    try:
+        driver.set_mode(name)
+        _LOG.warning("dead-man: vehicle mode %s", name)
+    except DriverError as err:
+        hold.request_failed(name)
+        _LOG.warning("dead-man: mode %s not set: %s", name, err)
+
+
 def main(config: NodeConfig) -> int:
     """Run the driver node until SIGTERM/SIGINT."""
     from bus.config import ConfigError
@@ -108,6 +124,9 @@ def main(config: NodeConfig) -> int:
         mode = node_table.get("mode", "")
         if mode:
             mode_number(mode)
+        deadman_mode = node_table.get("deadman_mode", "ALT_HOLD")
+        if deadman_mode:
+            mode_number(deadman_mode)
         arm_on_start = node_table.get("arm_on_start", False)
         if not isinstance(arm_on_start, bool):
             raise ValueError(
@@ -131,6 +150,7 @@ def main(config: NodeConfig) -> int:
         telemetry = node.publisher(keys.DRIVER_TELEMETRY, Telemetry)
         period = 1.0 / rate
         start_pending = bool(mode) or arm_on_start
+        hold, mode_request = DeadmanHold(deadman_mode), None
         next_start_try = 0.0
         while node.sleep(period):
             node.tick()
@@ -138,6 +158,15 @@ def main(config: NodeConfig) -> int:
                 next_start_try = time.monotonic() + 2.0
                 start_pending = not _start_vehicle(driver, mode, arm_on_start)
             stats = driver.stats()
+            heartbeat = driver.telemetry().heartbeat
+            if heartbeat is not None and (mode_request is None or not mode_request.is_alive()):
+                neutral = stats.get("last_neutral_reason") if stats.get("deadman_neutral") else None
+                wanted = hold.update(heartbeat.armed, heartbeat.mode, neutral)
+                if wanted is not None:
+                    mode_request = threading.Thread(
+                        target=_request_mode, args=(driver, hold, wanted), daemon=True
+                    )
+                    mode_request.start()
             now = time.monotonic()
             telemetry.put(telemetry_message(driver.telemetry(), stats, now, telemetry.next_seq()))
             for name in ("manual_control_sent", "manual_control_neutral", "link_losses",

@@ -31,6 +31,7 @@ def _settings(**changes):
         observation_noise=(0.005,) * 8,
         actuation_latency_s=L,
         switch_jitter_s=D,
+        correlated_start=False,  # the B* start boxes (correlated starts: test_runtime_act2_*)
     )
     return dataclasses.replace(base, **changes)
 
@@ -130,9 +131,9 @@ def test_the_start_box_is_wider_than_the_estimate_by_the_latency(policy) -> None
 
     original = candidates.verify_group
 
-    def spy(shield_, network, noise, feedback, group, lo, hi, starts=None):
+    def spy(shield_, network, noise, feedback, group, lo, hi, starts=None, stages_of=None):
         rows.extend(starts or [])
-        return original(shield_, network, noise, feedback, group, lo, hi, starts)
+        return original(shield_, network, noise, feedback, group, lo, hi, starts, stages_of)
 
     candidates.verify_group = spy
     try:

@@ -167,7 +167,8 @@ def test_a_wide_estimate_after_a_decision_continues_a_held_spare_not_neutral() -
     proposal = Command.from_values([1.0, 0, 0, 0], stamp=now + 0.1, seq=2, source="policy")
     second = shield.decide(DecisionInput(wide, proposal, now + 0.1))
     assert second.verdict == "veto" and second.verified, second.reason
-    assert second.fallback.startswith("plan:") and "at its step 2" in second.reason
+    step = 2 + shield._jitter_steps  # scheduled actuation: step 1 ends when its command acts
+    assert second.fallback.startswith("plan:") and f"at its step {step}" in second.reason
     assert all(p.kind == "held" for p in shield._plans)
     assert any(np.allclose(second.sent.as_tuple(), p.command) for p in shield._plans)
 

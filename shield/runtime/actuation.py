@@ -52,6 +52,34 @@ plan proven as above. Outside the proof, as at zero latency: a command the drive
 late or bad, or a link loss, gives neutral at an unknown time (the system's fail-closed
 state).
 
+Correlated starts (prefix_stages; settings.correlated_start, the default under scheduled
+actuation): instead of restarting every candidate from the box B* (which loses the
+correlation between position and velocity the estimate's affine form carries), every row of
+the fast_reach batch starts from the estimate's own box at its stamp t_e and goes through
+fast_prefix stages on the affine forms:
+1. the schedule's pieces from t_e to a - d (exact where one command is held, any switching
+   inside earlier switch windows and where the dead-man may fire);
+2. the row's switch window [a - d, a + d]: any switching among the commands scheduled there
+   and the row's first command c (before the switch the former act, after it c);
+3. a backup row only (proposal p, then c' held): p exactly over [a + d, a + T - d] (or any
+   switching if the schedule says something else may act), then the tail's switch window
+   [a + T - d, a + T + d] with any switching between p and c'.
+The row's plan then goes on from a + d (a + T + d after a backup's tail switch) under its
+command, which certainly acts by then, and its commands switch no earlier than the plan's
+grid assumes. Its steps, as plan_book counts them: step 1 the lead (every state from t_e to
+a + d, the decision's own period), step 2 the first command's period (a backup: the
+proposal's, up to its tail's switch a + T + d), then one per period; fast_reach proves the
+steps after the prefix. A held plan of P steps covers the vehicle until a + d + (P - 1) T,
+so its command may be continued by P - 2 later decisions: the replacement by the m-th comes
+at a + m T + e <= a + m T + d, covered for m <= P - 1 (the same count as the B* argument,
+whose plans start up to 2d late; here the lead takes that step). The horizon N counts the
+lead too: a verified row is proven until now + L + d + (N - 1) T, i.e. at least until
+now + N T as at zero latency when L + d >= T.
+Every stage's whole-stage box must be clear of the cage. Each switch window is widened by
+time_margin (TIME_MARGIN_S plus 16 ulp of the instants) on both sides: the float
+differences of the instants round by a few ulp, so the modelled stages always cover the
+real switch (the exact piece before it shrinks by as much).
+
 Times are float differences of monotonic instants whose rounding (1e-16 s) is far inside the
 +-d windows that surround every switch.
 """
@@ -65,8 +93,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from shield.runtime.ageing import AgedInterval, age_held, age_intervals
+from shield.runtime.fast_prefix import PrefixStage
 
-__all__ = ["ActuationSchedule", "Sent", "StartBoxes", "start_boxes"]
+__all__ = ["ActuationSchedule", "Sent", "StartBoxes", "prefix_stages", "start_boxes",
+           "time_margin"]  # fmt: skip
+
+TIME_MARGIN_S = 1e-9  # every switch window widened by this on both sides (float instants)
 
 N_COMMANDS = 4
 NEUTRAL = np.zeros(N_COMMANDS)
@@ -254,3 +286,63 @@ def start_boxes(
             step1_hi[:] = np.maximum.reduce([h[1] for h in hulls])
     return StartBoxes(prefix_lo, prefix_hi, first_lo, first_hi, tail_lo, tail_hi,
                       step1_lo, step1_hi)  # fmt: skip
+
+
+def time_margin(*instants: float) -> float:
+    """How much every modelled switch window is widened on each side [s]: TIME_MARGIN_S plus
+    16 units in the last place of the largest instant (the float differences of instants
+    near it round by a few of those; monotonic clocks count from boot, so they grow)."""
+    largest = max([1.0] + [abs(t) for t in instants])
+    return TIME_MARGIN_S + 16.0 * float(np.spacing(largest))
+
+
+def _hull_with(box: tuple[np.ndarray, np.ndarray], commands: np.ndarray):
+    """(R, 4) lo, hi: the hull of one command box with each row's command."""
+    return np.minimum(box[0], commands), np.maximum(box[1], commands)
+
+
+def prefix_stages(
+    schedule: ActuationSchedule,
+    stamp: float,
+    apply_at: float,
+    jitter: float,
+    period: float,
+    firsts: np.ndarray,
+    tails: np.ndarray | None = None,
+) -> list[PrefixStage]:
+    """The fast_reach prefix of every row (module docstring, "Correlated starts"): from the
+    estimate's stamp to the row's step 1. firsts (R, 4): each row's first command (a
+    backup's: the proposal p); tails (R, 4) or None: a backup row's held tail c' (NaN rows:
+    no tail; the row's step 1 is then its first command's)."""
+    firsts = np.atleast_2d(np.asarray(firsts, dtype=float))
+    rows = firsts.shape[0]
+    a, d = float(apply_at), float(jitter)
+    margin = time_margin(a, float(stamp))
+    window_start = max(float(stamp), a - d - margin)
+    stages = []
+    for start, end, lo, hi in schedule.pieces(float(stamp), window_start):
+        if end > start:
+            stages.append(PrefixStage(end - start, np.tile(lo, (rows, 1)), np.tile(hi, (rows, 1))))
+    # the first switch: the scheduled commands, then each row's first command
+    scheduled = schedule.hull_over(window_start, a + d + margin)
+    lo, hi = _hull_with(scheduled, firsts)
+    stages.append(PrefixStage(a + d + margin - window_start, lo, hi))
+    if tails is None:
+        return stages
+    tails = np.asarray(tails, dtype=float).reshape(rows, N_COMMANDS)
+    has_tail = np.all(np.isfinite(tails), axis=1)
+    if not has_tail.any():
+        return stages
+    # between the switches the row's first command acts (what the schedule adds to it:
+    # the first command switched in within [a - d, a + d], its dead-man counted from a)
+    t1, t2, t3 = a + d + margin, a + period - d - margin, a + period + d + margin
+    lo_p, hi_p = firsts.copy(), firsts.copy()
+    lo_w, hi_w = firsts.copy(), firsts.copy()
+    for k in np.flatnonzero(has_tail):
+        sent = (Sent(firsts[k], a - d - margin, a + d + margin, a),)
+        lo_p[k], hi_p[k] = schedule.hull_over(t1, t2, sent)
+        window = schedule.hull_over(t2, t3, sent)
+        lo_w[k], hi_w[k] = np.minimum(window[0], tails[k]), np.maximum(window[1], tails[k])
+    stages.append(PrefixStage(t2 - t1, lo_p, hi_p, has_tail))
+    stages.append(PrefixStage(t3 - t2, lo_w, hi_w, has_tail))
+    return stages

@@ -26,7 +26,7 @@ import numpy as np
 from shield.reach import rounding
 from shield.runtime import fast_step
 
-__all__ = ["AgedInterval", "age_held", "age_interval", "age_intervals"]
+__all__ = ["AgedInterval", "age_forms", "age_held", "age_interval", "age_intervals"]
 
 WIDEN = 0.1  # every guess F: the last image widened by 10 % (plus a tiny absolute epsilon)
 TRIES = 8
@@ -102,9 +102,38 @@ def age_intervals(
     evaluator = fast_step.Evaluator(dynamics)
     x = _box_forms(lo, hi, 0, n + m)
     u = _box_forms(command_lo, command_hi, n, n + m)
+    end, window_lo, window_hi, proven = age_forms(evaluator, x, u, ages)
+    end_lo, end_hi = fast_step.bounds(*end)
+    # both enclose the end state: keep their intersection
+    end_lo, end_hi = np.maximum(end_lo, window_lo), np.minimum(end_hi, window_hi)
+    for b in np.flatnonzero(proven):
+        out[moving[b]] = AgedInterval(end_lo[:, b], end_hi[:, b], window_lo[:, b],
+                                      window_hi[:, b])  # fmt: skip
+    return out
+
+
+def age_forms(
+    evaluator: fast_step.Evaluator, x: fast_step.Forms, u: fast_step.Forms, ages: np.ndarray
+) -> tuple[fast_step.Forms, np.ndarray, np.ndarray, np.ndarray]:
+    """The any-switching enclosure (module docstring) on affine forms of B rows.
+
+    x (n states) and u (m commands): forms in fast_step's layout (c (k, B), g (k, B, W),
+    r (k, B)) over the same W generators; u encloses every command that may act (a row's
+    generators of u must be its own: they stand for a command varying in time, so the end
+    form's dependence on them is read as "some value in [-1, 1]", which holds because the
+    mean over time of f(x(s), u(s)) lies in the convex set the form spans for fixed x0).
+    ages (B,) [s], > 0. Returns (end forms x(T) = x0 + T f(P, U), window lo, hi (n, B):
+    every state over [0, T] (P), proven (B,)); rows not proven hold meaningless values.
+    """
+    n = x[0].shape[0]
+    ages = np.asarray(ages, dtype=float)
     f_lo, f_hi = fast_step.bounds(*evaluator.plain.stacked(*fast_step.cat(x, u)))
     age_column = np.broadcast_to(ages, (n, ages.size))
     pending = np.ones(ages.size, dtype=bool)
+    proven_all = np.zeros(ages.size, dtype=bool)
+    end_c, end_g, end_r = (np.zeros_like(x[0]), np.zeros((n, ages.size, x[1].shape[-1])),
+                           np.zeros_like(x[0]))  # fmt: skip
+    window_lo, window_hi = np.full((n, ages.size), -np.inf), np.full((n, ages.size), np.inf)
     with np.errstate(all="ignore"):  # an overflowing guess is simply not proven
         for _ in range(TRIES):
             slack = WIDEN * (f_hi - f_lo) + 1e-9 * (1.0 + np.abs(f_lo) + np.abs(f_hi))
@@ -120,14 +149,11 @@ def age_intervals(
                                                axis=0)  # fmt: skip
             if np.any(proven):
                 end = fast_step.added(x, fast_step.scaled(image, np.array(age_column)))
-                end_lo, end_hi = fast_step.bounds(*end)
-                window_lo, window_hi = fast_step.bounds(*enclosure)
-                # both enclose the end state: keep their intersection
-                end_lo, end_hi = np.maximum(end_lo, window_lo), np.minimum(end_hi, window_hi)
-                for b in np.flatnonzero(proven):
-                    out[moving[b]] = AgedInterval(
-                        end_lo[:, b], end_hi[:, b], window_lo[:, b], window_hi[:, b]
-                    )
+                e_lo, e_hi = fast_step.bounds(*enclosure)
+                end_c[:, proven], end_g[:, proven], end_r[:, proven] = (
+                    end[0][:, proven], end[1][:, proven], end[2][:, proven])  # fmt: skip
+                window_lo[:, proven], window_hi[:, proven] = e_lo[:, proven], e_hi[:, proven]
+                proven_all |= proven
             pending &= ~proven & finite
             if not np.any(pending):
                 break
@@ -135,7 +161,7 @@ def age_intervals(
             # for short ages; the hull with the old guess would feed its own growth)
             f_lo = np.where(pending, image_lo, f_lo)
             f_hi = np.where(pending, image_hi, f_hi)
-    return out
+    return (end_c, end_g, end_r), window_lo, window_hi, proven_all
 
 
 HELD_ORDER = 3  # fast_step's order-3 validated step: within ~1 % of simulated widths at 0.09 s

@@ -10,13 +10,17 @@ Under scheduled actuation (shield/runtime/actuation.py) each row starts from its
 B*, the states over the switch window; a backup with a held tail is verified as that tail
 from B*_2 for plan_steps - 1 steps, after the proposal's step whose states (RowStart.step1)
 must be clear of the cage; backups onto a feedback law are not built (the shield commits
-held plans only).
+held plans only). With correlated starts (`stages_of`, actuation.prefix_stages) every row
+starts from the estimate's box instead and goes through its fast_reach prefix (the schedule
+up to its switch; a backup's proposal step and its tail's switch), whose states must be
+clear of the cage; the lead (the stages up to its first command's switch) is every row's
+step 1 and a backup's own two stages its step 2, so fast_reach proves the rest.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -125,14 +129,19 @@ def verify_group(
     lo,
     hi,
     starts: list[RowStart] | None = None,
+    stages_of: Callable | None = None,
 ) -> list[Check]:
     """Verify one group's rows from the box (bisected along split_dims) in ONE batch; with
-    `starts`, each row from its own box (a tail row: its held command from step 2 on)."""
+    `starts`, each row from its own box (a tail row: its held command from step 2 on); with
+    `stages_of(firsts (R, 4), tails (R, 4), NaN: none) -> [PrefixStage]`, each row from the
+    box through its prefix (a backup: its held tail from step 2 on)."""
     from shield.runtime.fast_reach import fast_reach
 
     if starts is None:
         starts = [RowStart(np.asarray(lo, float), np.asarray(hi, float))] * len(rows)
     tails = [s.step1_lo is not None for s in starts]
+    if stages_of is not None:
+        tails = [r.role == "backup" and r.later is not None for r in rows]
     usable = [k for k, s in enumerate(starts) if s.lo is not None and np.all(np.isfinite(s.lo))]
     checks: list[Check] = [Check(False, "no start box proven for this command", NO_BOXES,
                                  NO_BOXES)] * len(rows)  # fmt: skip
@@ -140,7 +149,7 @@ def verify_group(
         return checks
     blocked = set()
     for k in usable:  # a tail row: the states over the proposal's step must be clear first
-        if tails[k]:
+        if tails[k] and stages_of is None:
             code = shield.collision.hook.check_batch(starts[k].step1_lo[None],
                                                      starts[k].step1_hi[None])[0]  # fmt: skip
             if code != 0:
@@ -163,12 +172,27 @@ def verify_group(
     use_network = np.array([r.later is None and r.fallback is None for r in sub_rows])
     if feedback is None:  # a group of one law: the network is that law
         use_network = np.array([r.later is None for r in sub_rows])
-    target = np.array([r.steps - int(tails[k]) for k, r in zip(usable, sub_rows, strict=True)])
+    # with a prefix, the decision's own period until the row's command acts is the row's
+    # step 1 (its "lead"; actuation.py, "Correlated starts"): fast_reach proves one step fewer
+    lead_steps = int(stages_of is not None)
+    target = np.array([max(1, r.steps - lead_steps - int(tails[k]))
+                       for k, r in zip(usable, sub_rows, strict=True)])  # fmt: skip
     steps = int(target.max())
     extra = {"row_steps": np.repeat(target, pieces)}
     if feedback is not None:
         gain, offset = feedback[0][usable], feedback[1][usable]
         extra["feedback"] = (np.repeat(gain, pieces, axis=0), np.repeat(offset, pieces, axis=0))
+    if stages_of is not None:
+        nan = np.full(4, np.nan)
+        row_tails = np.vstack([rows[k].later if tails[k] else nan for k in usable])
+        stages = stages_of(np.vstack([r.first for r in sub_rows]), row_tails)
+        # stages of every row (up to its first command's switch) and a backup's own ones
+        lead_stages = [i for i, st in enumerate(stages) if st.active is None]
+        tail_stages = [i for i, st in enumerate(stages) if st.active is not None]
+        extra["prefix"] = [replace(st, command_lo=np.repeat(st.command_lo, pieces, axis=0),
+                                   command_hi=np.repeat(st.command_hi, pieces, axis=0),
+                                   active=None if st.active is None
+                                   else np.repeat(st.active, pieces)) for st in stages]  # fmt: skip
     try:
         result = fast_reach(
             shield.dynamics,
@@ -199,6 +223,11 @@ def verify_group(
         else:
             row_noise = np.asarray(row.fallback.observation_noise) * (1.0 + NOISE_SLACK)
         done = result.steps_done[part]
+        if stages_of is not None and np.any(done == 0):  # a piece's prefix failed
+            failing = [r for r in result.reasons[part] if r]
+            checks[k] = Check(False, failing[0] if failing else "prefix not proven", NO_BOXES,
+                              NO_BOXES)  # fmt: skip
+            continue
         # a row that stopped unproven at step s is proven for steps 1..s-1
         proven_each = np.where(result.verified[part], done, done - 1)
         proven = int(min(proven_each.min(), target[index]))
@@ -206,16 +235,33 @@ def verify_group(
         shown = int(done.min())
         period_lo = result.period_lower[part].min(axis=0)
         period_hi = result.period_upper[part].max(axis=0)
-        if tails[k]:  # step 1 is the proposal's (its states checked above)
+        if tails[k]:  # step 1 is the proposal's (its states checked above / in the prefix)
             proven, shown = proven + 1, shown + 1
-            period_lo = np.vstack([starts[k].step1_lo[None], period_lo])
-            period_hi = np.vstack([starts[k].step1_hi[None], period_hi])
+            if stages_of is None:
+                step1_lo, step1_hi = starts[k].step1_lo, starts[k].step1_hi
+            else:  # the proposal's stage and its tail's switch window
+                step1_lo = _stage_hull(result.prefix_stage_lower[part], tail_stages, np.nanmin)
+                step1_hi = _stage_hull(result.prefix_stage_upper[part], tail_stages, np.nanmax)
+            period_lo = np.vstack([step1_lo[None], period_lo])
+            period_hi = np.vstack([step1_hi[None], period_hi])
+        if lead_steps:  # step 1: the states until the row's first command acts
+            proven, shown = proven + 1, shown + 1
+            lead_lo = _stage_hull(result.prefix_stage_lower[part], lead_stages, np.nanmin)
+            lead_hi = _stage_hull(result.prefix_stage_upper[part], lead_stages, np.nanmax)
+            period_lo = np.vstack([lead_lo[None], period_lo])
+            period_hi = np.vstack([lead_hi[None], period_hi])
         verified = proven >= horizon
         reason = "verified" if verified else (failing[0] if failing else "not proven")
         shown = horizon if verified else shown
         checks[k] = Check(verified, reason, period_lo[:shown], period_hi[:shown], proven,
                           period_lo[:proven], period_hi[:proven], row_noise)  # fmt: skip
     return checks
+
+
+def _stage_hull(boxes: np.ndarray, stages: list[int], reduce) -> np.ndarray:
+    """(n,) hull bound of some prefix stages' boxes (pieces, S, n) (NaN: a stage that did not
+    apply, skipped)."""
+    return reduce(boxes[:, stages].reshape(-1, boxes.shape[-1]), axis=0)
 
 
 def verify_rows(
@@ -225,16 +271,21 @@ def verify_rows(
     proposal: np.ndarray | None,
     mean=None,
     start_of: Callable[[Row], RowStart] | None = None,
+    stages_of: Callable | None = None,
 ) -> list[tuple[Row, Check]]:
     """Every candidate row of the decision (candidate_rows) with its check; with
-    `start_of` (scheduled actuation) each row from its own start box, held backups only."""
+    `start_of` (scheduled actuation) each row from its own start box, with `stages_of`
+    (scheduled, correlated starts) each from the box through its prefix; held backups only
+    in both."""
     mean = 0.5 * (np.asarray(lo) + np.asarray(hi)) if mean is None else np.asarray(mean)
     proposal = None if proposal is None else np.asarray(proposal, dtype=float)
-    rows = candidate_rows(shield, proposal, mean, held_backups_only=start_of is not None)
+    scheduled = start_of is not None or stages_of is not None
+    rows = candidate_rows(shield, proposal, mean, held_backups_only=scheduled)
     checked = []
     for network, noise, feedback, group in row_groups(shield, rows):
         starts = None if start_of is None else [start_of(r) for r in group]
-        checks = verify_group(shield, network, noise, feedback, group, lo, hi, starts)
+        checks = verify_group(shield, network, noise, feedback, group, lo, hi, starts,
+                              stages_of)  # fmt: skip
         checked += list(zip(group, checks, strict=True))
     return checked
 

@@ -11,8 +11,11 @@ Each period (DESIGN.md, issue 7):
    under the commands already scheduled (exact between their windows, any switching inside
    them, neutral where the driver's dead-man may fire); a backup's held tail from the
    states over its own switch window one period later; the states on the way must be clear
-   of the cage. Only held plans are committed (their proofs cover jittered
-   switches), each for one period fewer. With L = 0 the proof assumes the command acts at
+   of the cage. With correlated_start (the default) every row instead starts from the
+   estimate's own box at its stamp and is carried on its affine form through the schedule
+   and its switch windows (fast_reach's prefix, actuation.prefix_stages), the lead until its
+   command acts counting as its step 1. Only held plans are committed (their proofs cover
+   jittered switches), each for one period fewer. With L = 0 the proof assumes the command acts at
    `now`: the interval is aged to now for any switching among the recent commands and
    neutral (ageing.py). Then the closed loop is verified over N steps from that box: step
    1 under the proposed command exactly, steps 2..N under the policy network itself, which
@@ -146,8 +149,11 @@ class Shield(PlanBook):
         # scheduled actuation (actuation.py): every command acts from now + latency
         self.scheduled = settings.actuation_latency_s > 0.0
         self.schedule = ActuationSchedule(settings.deadman_timeout_s)
-        # a held plan covers one period fewer when its switches jitter (actuation.py, 2.)
-        self._jitter_steps = int(self.scheduled and settings.switch_jitter_s > 0.0)
+        # a held plan covers one period fewer: its switches jitter and it starts from the
+        # switch window's box (actuation.py, 2.), or, with correlated starts, its step 1 is
+        # the decision's own period until its command acts (actuation.py, "Correlated starts")
+        self._jitter_steps = int(self.scheduled and (settings.switch_jitter_s > 0.0
+                                                     or settings.correlated_start))  # fmt: skip
         if settings.engine == "affine":  # the one-time tracing now, not in the first decision
             from shield.runtime.fast_reach import warm_up
 
@@ -325,6 +331,7 @@ class Shield(PlanBook):
         lo: np.ndarray,
         hi: np.ndarray,
         start_of=None,
+        stages_of=None,
     ) -> ShieldDecision:
         """Steps 2-3 of the module docstring with every candidate verified in batches.
 
@@ -335,7 +342,7 @@ class Shield(PlanBook):
         """
         proposal = np.asarray(inp.proposal.as_tuple(), dtype=float)  # type: ignore[union-attr]
         mean = np.asarray(inp.estimate.mean, dtype=float)  # type: ignore[union-attr]
-        checked = candidates.verify_rows(self, lo, hi, proposal, mean, start_of)
+        checked = candidates.verify_rows(self, lo, hi, proposal, mean, start_of, stages_of)
         policy = next((c for r, c in checked if r.role == "policy"), UNVERIFIED)
         continuations = [(r, c) for r, c in checked if r.role == "backup" and c.verified]
         if policy.verified:

@@ -25,7 +25,7 @@ check the boxes against simulated trajectories of the real BlueROV2 loop.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -35,6 +35,7 @@ from shield.reach import rounding
 from shield.reach.affine_form import Affine
 from shield.runtime.compiled_levels import abs_sum_up
 from shield.runtime.fast_controls import checked_feedback, network_controls, stacked_controls
+from shield.runtime.fast_prefix import PrefixStage, checked_stages, run_prefix
 from shield.runtime.fast_step import (
     FEEDBACK_WIDEN,
     FIRST_WIDEN,
@@ -90,7 +91,9 @@ class FastReachResult:
     stopped it); goal_reached (B,) bool (stopped verified by a negative safe code);
     period_lower/upper (B, K, n) whole-period boxes of steps 1..K (K = steps reached by any
     row): -inf/+inf after a row stopped and at a step that was not validated (an unproven
-    cage check still has a sound box)."""
+    cage check still has a sound box). prefix_lower/upper (B, n): with a `prefix`, every
+    state over the row's prefix (NaN where it failed; None without a prefix);
+    prefix_stage_lower/upper (B, S, n): the same per stage (NaN: not applied or failed)."""
 
     verified: np.ndarray
     reasons: tuple[str, ...]
@@ -98,6 +101,10 @@ class FastReachResult:
     period_lower: np.ndarray
     period_upper: np.ndarray
     goal_reached: np.ndarray
+    prefix_lower: np.ndarray | None = None
+    prefix_upper: np.ndarray | None = None
+    prefix_stage_lower: np.ndarray | None = None
+    prefix_stage_upper: np.ndarray | None = None
 
 
 def warm_up(dynamics: Any, settings: FastReachSettings | None = None) -> None:
@@ -309,6 +316,7 @@ def fast_reach(
     later_control: np.ndarray | None = None,
     feedback: tuple[np.ndarray, np.ndarray] | None = None,
     row_steps: np.ndarray | None = None,
+    prefix: Sequence[PrefixStage] | None = None,
 ) -> FastReachResult:
     """Verify rows of initial boxes lo, hi (B, n).
 
@@ -320,7 +328,11 @@ def fast_reach(
     network's and the feedback's inputs, or None. safe_codes(lo (K, n), hi (K, n)) -> (K,)
     int codes: 0 safe, > 0 not proven, < 0 goal reached (the row is finished and verified).
     row_steps (B,) ints in 1..steps: each row's own horizon (default steps). Stops when
-    every row has stopped.
+    every row has stopped. prefix (fast_prefix.PrefixStage, scheduled actuation): the rows
+    start from lo, hi at an earlier instant and go through these stages (exact held commands
+    or switch windows, on the affine forms) before step 1; a row whose prefix is not
+    validated or not clear of the cage (safe_codes > 0 on a stage's box) stops unverified
+    with steps_done 0. Without it the batch is computed exactly as before.
     """
     settings = settings or FastReachSettings()
     lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
@@ -341,10 +353,24 @@ def fast_reach(
     period_lo, period_hi = [], []
     rows = np.arange(batch)  # the rows still in the computation
     evaluator = Evaluator(dynamics)
+    prefix_result = None
+    if prefix is not None:
+        prefix_result = run_prefix(
+            evaluator, (c, g, r), checked_stages(prefix, batch, first_control.shape[1]),
+            safe_codes, lambda *s: _compact_and_symbolize(*s, settings.max_generators),
+            period, settings)  # fmt: skip
+        for i in np.flatnonzero(~prefix_result.ok):
+            reasons[i] = prefix_result.reasons[i]
+        rows = np.flatnonzero(prefix_result.ok)
+        c, g, r = (a[rows] for a in prefix_result.state)
+        if rows.size == 0:  # nothing starts: one unbounded step per row
+            period_lo.append(np.full((batch, n), -np.inf))
+            period_hi.append(np.full((batch, n), np.inf))
+            horizon = np.zeros(batch, dtype=int)
     trend = None  # per row, the box of x'' over the last step (see fast_step._a_priori)
     state_dependent = use_network if fed is None else use_network | fed[2]
     with np.errstate(all="ignore"):  # a row that overflows is unproven, not an error
-        for step in range(1, int(horizon.max()) + 1):
+        for step in range(1, int(horizon.max()) + 1 if rows.size else 1):
             controls = stacked_controls(step, rows, (c, g, r), held, later, network,
                                         use_network, fed, noise, settings)  # fmt: skip
             widen = (
@@ -392,4 +418,8 @@ def fast_reach(
         period_lower=np.stack(period_lo, axis=1),
         period_upper=np.stack(period_hi, axis=1),
         goal_reached=goal,
+        prefix_lower=None if prefix_result is None else prefix_result.hull_lo,
+        prefix_upper=None if prefix_result is None else prefix_result.hull_hi,
+        prefix_stage_lower=None if prefix_result is None else prefix_result.stage_lo,
+        prefix_stage_upper=None if prefix_result is None else prefix_result.stage_hi,
     )

@@ -187,13 +187,14 @@ def _expanded(f: Forms, index: np.ndarray | None, width: int) -> Forms:
     return f[0], g, f[2]
 
 
-@functools.cache
+# bounded caches: a scheduled decision's prefix steps have lengths that vary with its instants
+@functools.lru_cache(maxsize=256)
 def _factors(h: float) -> tuple[float, float, float]:
     """Upper bounds of h, h^2 / 2 and h^3 / 6 (the Taylor terms' weights)."""
     return h, float(rounding.up(0.5 * h * h)), float(rounding.up(h * h * h / 6.0))
 
 
-@functools.cache
+@functools.lru_cache(maxsize=256)
 def _factor_column(factors: tuple[float, ...], terms: int, n: int) -> np.ndarray:
     """(terms n, 1): each of the first `terms` factors repeated n times (stacked terms)."""
     column = np.repeat(np.asarray(factors[:terms]), n)[:, None]

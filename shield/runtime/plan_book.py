@@ -15,7 +15,7 @@ import numpy as np
 
 from bus.messages import ShieldDecision
 from shield.runtime import candidates
-from shield.runtime.actuation import start_boxes
+from shield.runtime.actuation import prefix_stages, start_boxes
 from shield.runtime.candidates import Row, RowStart
 from shield.runtime.plans import UNVERIFIED, Check, Plan
 
@@ -34,7 +34,8 @@ class PlanBook:
         self, inp: DecisionInput, started: float, proposal_problem: str | None
     ) -> ShieldDecision:
         """Steps 2-3 under scheduled actuation (actuation.py): every candidate verified from
-        its own start box at now + latency, under the commands already scheduled."""
+        the estimate's box through its prefix (correlated_start) or from its own start box at
+        now + latency, under the commands already scheduled."""
         if proposal_problem is not None:  # no controller to follow a fallback with
             return self._finish(inp, started, "fail_closed", f"{proposal_problem}: neutral",
                                 NEUTRAL, "neutral_unverified", UNVERIFIED)  # fmt: skip
@@ -44,14 +45,22 @@ class PlanBook:
         hi = np.asarray(estimate.upper, dtype=float)
         mean = np.asarray(estimate.mean, dtype=float)
         proposal = np.asarray(inp.proposal.as_tuple(), dtype=float)
+        s = self.settings
+        self.schedule.start_unknown(inp.now)
+        if s.correlated_start:  # every row from the estimate's box through its prefix
+            apply_at = inp.now + s.actuation_latency_s
+
+            def stages_of(firsts: np.ndarray, tails: np.ndarray) -> list:
+                return prefix_stages(self.schedule, estimate.stamp, apply_at, s.switch_jitter_s,
+                                     s.control_period_s, firsts, tails)  # fmt: skip
+
+            return self._decide_batched(inp, started, lo, hi, stages_of=stages_of)
         rows = candidates.candidate_rows(self, proposal, mean, held_backups_only=True)
         firsts = {tuple(r.first.tolist()): None for r in rows}
         tails = {tuple(r.later.tolist()): None for r in rows
                  if r.role == "backup" and r.later is not None}  # fmt: skip
         first_index = {key: k for k, key in enumerate(firsts)}
         tail_index = {key: k for k, key in enumerate(tails)}
-        s = self.settings
-        self.schedule.start_unknown(inp.now)
         boxes = start_boxes(self.dynamics, self.schedule, lo, hi, estimate.stamp,
                             inp.now + s.actuation_latency_s, s.switch_jitter_s,
                             s.control_period_s, np.array(list(firsts)), proposal,

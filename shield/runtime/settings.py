@@ -50,6 +50,9 @@ class ShieldSettings:
     send a fallback) only when a held-command plan starting with that command is proven.
     hysteresis_steps (scheduled actuation only; 0 = off): a committed plan of an earlier
     fallback with more steps left than this goes on instead of a later fallback.
+    correlated_start (scheduled actuation only): every candidate starts from the estimate's
+    box through its fast_reach prefix (actuation.prefix_stages; True) or from the boxes at
+    its switch window (actuation.start_boxes; False, the earlier method).
     """
 
     control_period_s: float = 0.1
@@ -71,6 +74,7 @@ class ShieldSettings:
     engaged_steps: int = 0
     require_held_plan: bool = False
     hysteresis_steps: int = 0
+    correlated_start: bool = True
     observation_noise: tuple[float, ...] = (0.03,) * N_STATES
     fallbacks: tuple[FallbackCandidate, ...] = (FallbackCandidate("neutral", (0.0, 0.0, 0.0, 0.0)),)
 
@@ -99,6 +103,13 @@ def _flag(cfg: ConfigReader, key: str) -> bool:
     if not isinstance(value, bool):
         raise cfg.error(key, f"must be true or false, got {value!r}")
     return value
+
+
+def _optional_flag(cfg: ConfigReader, table: str, key: str, default: bool) -> bool:
+    section = cfg.raw(table)
+    if not isinstance(section, dict) or key not in section:
+        return default
+    return _flag(cfg, f"{table}.{key}")
 
 
 def _fallback(cfg: ConfigReader, i: int, entry: object) -> FallbackCandidate:
@@ -180,6 +191,7 @@ def load_shield_settings(path: str | Path | None = None) -> ShieldSettings:
         engaged_steps=cfg.integer("verification.engaged_steps", 0, 10_000),
         require_held_plan=_flag(cfg, "verification.require_held_plan"),
         hysteresis_steps=cfg.integer("verification.hysteresis_steps", 0, 400),
+        correlated_start=_optional_flag(cfg, "timing", "correlated_start", True),
         observation_noise=cfg.numbers("verification.observation_noise", N_STATES, 0.0, 10.0),
         fallbacks=fallbacks,
     )

@@ -1,0 +1,62 @@
+"""Depth hold on a dead-man event: what the driver asks of ArduSub when approved commands stop.
+
+The dead-man gate (drivers/command_gate.py) turns a stale command into neutral pilot input.
+In MANUAL that is no thrust at all, and the BlueROV2 is trimmed positively buoyant (2 N,
+configs/bluerov2.toml): a vehicle at or in the cage's opening floats up into its roof
+(benchmarks/results/deadman.md: 58 % of the states along shielded docking missions end in a
+cage contact under neutral in MANUAL, 11 % with ideal depth hold). ArduSub's own answer to a
+lost ground station is the same (FS_GCS_ENABLE = 2, "enter depth hold mode"): so, when the
+gate goes neutral because the command it held aged out, the driver asks for a depth-holding
+mode (ALT_HOLD: pilot input inside the dead band holds the depth), and when fresh approved
+commands come back it asks for the mode it left, the one the shield's model assumes.
+
+`DeadmanHold.update(...)` is pure logic (the node calls it every loop and performs the mode
+request it returns, off the loop's thread). It only acts on a vehicle that is armed, in a
+pass-through mode (MANUAL / STABILIZE / ACRO: an operator's depth or position hold is left
+alone), and only for staleness: "no command yet" at start or a rejected command keeps its
+neutral without a mode change.
+
+Outside this: while commands are fresh again but the mode change back is still on its way
+(one COMMAND_LONG round trip, milliseconds), the vehicle is still in depth hold; the shield's
+proof does not cover that moment.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["PASS_THROUGH_MODES", "DeadmanHold"]
+
+PASS_THROUGH_MODES = frozenset({"MANUAL", "STABILIZE", "ACRO"})
+_STALE = "stale command"  # CommandGate.output's reason when the held command aged out
+
+
+@dataclass
+class DeadmanHold:
+    """hold_mode: the mode asked for on a dead-man event ("" = never change modes)."""
+
+    hold_mode: str = "ALT_HOLD"
+    left_mode: str | None = None  # the mode we asked to leave, while holding
+
+    def update(self, armed: bool, mode: str | None, neutral_reason: str | None) -> str | None:
+        """The mode to ask for now, or None. neutral_reason: the gate's reason for its
+        neutral output (None while it forwards a fresh command)."""
+        if not self.hold_mode or mode is None:
+            return None
+        if self.left_mode is None:
+            stale = neutral_reason is not None and neutral_reason.startswith(_STALE)
+            if armed and stale and mode in PASS_THROUGH_MODES:
+                self.left_mode = mode
+                return self.hold_mode
+            return None
+        if neutral_reason is None:  # fresh commands again: back to the shield's mode
+            back, self.left_mode = self.left_mode, None
+            return back if mode == self.hold_mode else None
+        if mode != self.hold_mode and mode != self.left_mode:
+            self.left_mode = None  # someone else chose a mode: leave it to them
+        return None
+
+    def request_failed(self, requested: str) -> None:
+        """The vehicle refused (or never acknowledged) `requested`: try again next time."""
+        if requested == self.hold_mode:
+            self.left_mode = None

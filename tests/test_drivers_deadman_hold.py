@@ -1,0 +1,79 @@
+"""drivers.deadman_hold.DeadmanHold: depth hold when approved commands stop, and back."""
+
+from __future__ import annotations
+
+from drivers.deadman_hold import DeadmanHold
+
+STALE = "stale command (0.412 s old)"
+
+
+def test_a_stale_command_asks_for_depth_hold_once_and_fresh_commands_ask_the_mode_back() -> None:
+    hold = DeadmanHold("ALT_HOLD")
+    assert hold.update(True, "MANUAL", None) is None  # fresh commands: nothing to do
+    assert hold.update(True, "MANUAL", STALE) == "ALT_HOLD"
+    assert hold.update(True, "MANUAL", STALE) is None  # asked already, mode not reported yet
+    assert hold.update(True, "ALT_HOLD", STALE) is None
+    assert hold.update(True, "ALT_HOLD", None) == "MANUAL"
+    assert hold.update(True, "ALT_HOLD", None) is None  # asked back once
+
+
+def test_no_mode_change_before_any_command_for_a_rejection_or_when_disarmed() -> None:
+    hold = DeadmanHold("ALT_HOLD")
+    assert hold.update(True, "MANUAL", "no command") is None
+    assert hold.update(True, "MANUAL", "command predates link recovery") is None
+    assert hold.update(False, "MANUAL", STALE) is None
+    assert hold.update(True, None, STALE) is None  # no heartbeat yet
+
+
+def test_an_operator_s_own_mode_is_left_alone() -> None:
+    hold = DeadmanHold("ALT_HOLD")
+    assert hold.update(True, "POSHOLD", STALE) is None  # not a pass-through mode
+    assert hold.update(True, "MANUAL", STALE) == "ALT_HOLD"
+    assert hold.update(True, "SURFACE", STALE) is None  # the operator took over
+    assert hold.update(True, "SURFACE", None) is None  # and keeps it when commands resume
+
+
+def test_a_refused_request_is_tried_again_and_an_empty_mode_never_acts() -> None:
+    hold = DeadmanHold("ALT_HOLD")
+    assert hold.update(True, "MANUAL", STALE) == "ALT_HOLD"
+    hold.request_failed("ALT_HOLD")
+    assert hold.update(True, "MANUAL", STALE) == "ALT_HOLD"
+    off = DeadmanHold("")
+    assert off.update(True, "MANUAL", STALE) is None
+
+
+def test_the_gate_names_the_instant_its_command_goes_stale_and_is_neutral_just_after() -> None:
+    from drivers.command_gate import CommandGate
+
+    gate = CommandGate(timeout_s=0.3)
+    assert gate.stale_at(10.0) is None  # nothing held
+    assert gate.submit(0.5, 0.0, 0.0, 0.0, stamp=10.0, now=10.0) is None
+    stale = gate.stale_at(10.05)
+    assert stale is not None and 10.3 < stale <= 10.302
+    assert gate.output(stale - 0.002).reason == "fresh"
+    assert gate.output(stale).is_neutral  # the timer's send at that instant is the neutral
+    assert gate.stale_at(stale + 1e-6) is None  # passed: no timer loops on it
+
+
+def test_the_driver_sends_the_dead_man_neutral_at_the_timeout_not_at_its_next_tick() -> None:
+    import time
+
+    from drivers.driver_core import DriverCore
+    from drivers.mavlink_driver import DriverSettings
+
+    sends: list[tuple[float, bool]] = []
+
+    class _Recorder(DriverCore):
+        def _can_send(self) -> bool:
+            return True
+
+        def _send_manual_control(self, now: float) -> None:
+            sends.append((now, self.gate.output(now).is_neutral))
+
+    core = _Recorder(DriverSettings(connection="udpout:127.0.0.1:9", deadman_timeout_s=0.1))
+    stamp = time.monotonic()
+    assert core.submit_command(0.4, 0.0, 0.0, 0.0, stamp=stamp) is None
+    time.sleep(0.25)  # no periodic loop runs here: only the timer can send the neutral
+    neutral = [t for t, is_neutral in sends if is_neutral]
+    assert neutral, sends
+    assert 0.1 < neutral[0] - stamp < 0.2
