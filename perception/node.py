@@ -37,9 +37,9 @@ __all__ = [
 ]
 
 POLL_S = 0.005
-# An approved command older than this is not assumed applied (the driver's dead-man may have
-# gone to neutral).
-COMMAND_FRESH_S = 0.3
+# An approved command that started acting longer ago than this is not assumed applied (the
+# driver's dead-man, configs/driver.toml deadman_timeout_s = 0.21, may have gone to neutral).
+COMMAND_FRESH_S = 0.2
 log = logging.getLogger(__name__)
 
 

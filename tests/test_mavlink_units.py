@@ -216,10 +216,10 @@ def test_driver_settings_validate_file_and_values(tmp_path: Path):
     from shield.plant.config_io import ConfigError, repo_config_path
 
     settings = load_driver_settings()
-    assert settings.deadman_timeout_s == 0.3 and settings.heartbeat_rate_hz == 1.0
+    assert settings.deadman_timeout_s == 0.21 and settings.heartbeat_rate_hz == 1.0
     text = repo_config_path("driver.toml").read_text()
     bad = tmp_path / "driver.toml"
-    bad.write_text(text.replace("deadman_timeout_s = 0.3", "deadman_timeout_s = 9.0"))
+    bad.write_text(text.replace("deadman_timeout_s = 0.21", "deadman_timeout_s = 9.0"))
     with pytest.raises(ConfigError, match=r"driver.toml: key 'driver.deadman_timeout_s'"):
         load_driver_settings(bad)
     with pytest.raises(ValueError, match="backend"):
