@@ -1,7 +1,8 @@
 """Shield decision latency and false-veto rate (issue 7).
 
-`python -m benchmarks shield [--decisions N] [--output FILE]` writes benchmarks/results/shield.md
-(or FILE), keeping its hand-written "## " sections.
+`python -m benchmarks shield [--decisions N] [--latency S] [--output FILE]` writes
+benchmarks/results/shield.md (or FILE), keeping its hand-written "## " sections; --latency
+overrides configs/shield.toml's actuation_latency_s.
 
 Realistic inputs: states along simulated docking runs of the shipped policy from the
 operational profile, each turned into an observation interval of perception-like half-widths
@@ -28,8 +29,10 @@ HALF_WIDTHS = np.array([0.03, 0.03, 0.02, 0.03, 0.05, 0.05, 0.03, 0.05])
 FALSE_VETO_SAMPLES = 10_000
 
 
-def _inputs(count: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """(count, 8) true states from docking runs, and the policy's proposals for them."""
+def _inputs(count: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(count, 8) true states from docking runs, the policy's proposals for them, and the
+    (count, 2, 4) commands the runs applied over the two periods before each state (neutral
+    before a run's start): what a scheduled shield has sent before such a decision."""
     from policy.actor import load_actor
     from shield.plant import load_profile, load_vehicle
     from shield.plant.simulate import simulate
@@ -41,11 +44,15 @@ def _inputs(count: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     # (no decision is taken there)
     end = np.where(runs.docked_step >= 0, runs.docked_step, 151)
     end = np.minimum(end, np.where(runs.collision_step >= 0, runs.collision_step, 151))
-    under_way = np.arange(runs.states.shape[1])[None, :] < end[:, None]
-    states = runs.states[under_way]
-    states = states[np.all(np.isfinite(states), axis=1)]
-    chosen = states[rng.choice(len(states), size=count, replace=len(states) < count)]
-    return chosen, actor.act(chosen)
+    steps = np.arange(runs.states.shape[1])[None, :]
+    under_way = (steps < end[:, None]) & np.all(np.isfinite(runs.states), axis=2)
+    run_index, step_index = np.nonzero(under_way)
+    chosen = rng.choice(len(run_index), size=count, replace=len(run_index) < count)
+    run_index, step_index = run_index[chosen], step_index[chosen]
+    padded = np.concatenate([np.zeros((runs.commands.shape[0], 2, 4)), runs.commands], axis=1)
+    before = np.stack([padded[run_index, step_index], padded[run_index, step_index + 1]], 1)
+    states = runs.states[run_index, step_index]
+    return states, actor.act(states), before
 
 
 def _collides_within(shield, lo, hi, proposal, rng) -> bool:
@@ -114,7 +121,20 @@ def _warm_up(shield, state: np.ndarray, proposal: np.ndarray) -> None:
     shield.reset()
 
 
-def _run(settings, states, proposals) -> dict:
+def _assume_sent(shield, before: np.ndarray, now: float) -> None:
+    """Under scheduled actuation, the schedule of a decision in steady operation: the command
+    two periods back acting, and the previous one switching in one period after it, at
+    now + latency - period (+- the jitter), as the shield's previous decision scheduled it."""
+    settings = shield.settings
+    if settings.actuation_latency_s <= 0.0:
+        return
+    shield.assume_acting(before[0])
+    switch = now + settings.actuation_latency_s - settings.control_period_s
+    jitter = settings.switch_jitter_s
+    shield.schedule.record(before[1], switch - jitter, switch + jitter, switch)
+
+
+def _run(settings, states, proposals, sent_before) -> dict:
     """Decide every (state, proposal); wall and CPU ms, verdict counts, the vetoes."""
     from bus.messages import Command, StateEstimate
     from shield.runtime.decision import DecisionInput, Shield
@@ -122,9 +142,10 @@ def _run(settings, states, proposals) -> dict:
     shield = Shield(settings)
     wall, cpu, verdicts, vetoes, alarms = [], [], [], [], 0
     _warm_up(shield, states[0], proposals[0])
-    for state, proposal in zip(states, proposals, strict=True):
+    for state, proposal, before in zip(states, proposals, sent_before, strict=True):
         shield.reset()  # unrelated inputs: no plan or engaged fallback carries over
         now = time.monotonic()
+        _assume_sent(shield, before, now)
         estimate = StateEstimate.around(state, HALF_WIDTHS, stamp=now, seq=0)
         command = Command.from_values(proposal, stamp=now, seq=0, source="policy")
         started = time.process_time()
@@ -167,10 +188,13 @@ def main(argv: list[str] | None = None) -> int:
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     settings = load_shield_settings()
-    states, proposals = _inputs(count, seed=7)
+    if "--latency" in argv:  # override actuation_latency_s (0: the zero-latency model)
+        latency = float(_option(argv, "--latency", "0"))
+        settings = dataclasses.replace(settings, actuation_latency_s=latency)
+    states, proposals, sent_before = _inputs(count, seed=7)
     load_before = os.getloadavg()
     rows = []
-    run = _run(settings, states, proposals)
+    run = _run(settings, states, proposals, sent_before)
     rng = np.random.default_rng(11)
     vetoes = run["vetoes"]
     sample = [vetoes[i] for i in rng.permutation(len(vetoes))[:checked]]
@@ -179,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
     if baseline:
         other = "taylor" if settings.engine == "affine" else "affine"
         base = _run(dataclasses.replace(settings, engine=other), states[:baseline],
-                    proposals[:baseline])  # fmt: skip
+                    proposals[:baseline], sent_before[:baseline])  # fmt: skip
         rows.append(_row(other, base, "not measured"))
     fixed = _fast_reach_only(run["shield"], states, proposals)
     load_after = os.getloadavg()
@@ -196,7 +220,10 @@ def main(argv: list[str] | None = None) -> int:
         f"- horizon N = {settings.horizon_steps}, engine {settings.engine}, substeps "
         f"{settings.substeps}, max_generators {settings.max_generators}, mode {settings.mode}, "
         f"{len(settings.fallbacks)} fallbacks, observation noise {settings.observation_noise[0]}, "
-        f"deadline {settings.deadline_ms} ms (wall); interval half-widths {HALF_WIDTHS.tolist()}",
+        f"deadline {settings.deadline_ms} ms (wall); interval half-widths {HALF_WIDTHS.tolist()}; "
+        f"actuation latency {settings.actuation_latency_s} s (scheduled actuation when > 0: "
+        "each input's schedule holds the run's two previous commands, the later one switching "
+        "in at now + latency - period, +- the jitter)",
         "- inputs: states along 64 simulated docking runs of the shipped policy from the "
         "operational profile, before each run docks or collides; proposal = the policy's "
         "command at the interval centre",
