@@ -10,11 +10,15 @@ sent held for the driver's dead-man timeout and then neutral thrust for `coast_s
 driver does when approved commands stop (drivers/command_gate.py). Outcomes: the body touches
 the cage (collision), docks, or neither. Two modes of ArduSub are compared:
 
-- MANUAL (the shipped mission mode): neutral means no thrust; the vehicle is 2 N positively
+- MANUAL (the mission mode): neutral means no thrust; the vehicle is 2 N positively
   buoyant (configs/bluerov2.toml) and rises.
 - depth hold, idealised: the same with the net buoyancy set to 0, standing in for ALT_HOLD's
   depth controller holding the depth at zero pilot input (the SITL stub's PD loop is not
-  modelled here: the figure is what perfect depth hold would give).
+  modelled here: the figure is what perfect depth hold would give). The driver asks for
+  ALT_HOLD when its dead-man fires (drivers/deadman_hold.py): this is the shipped behaviour
+  when the shield (or the bus) dies. A dead policy leaves the shield sending verified
+  fallbacks; a dead perception leaves it without an estimate, so once its committed plans run
+  out it sends unverified neutral in MANUAL (the first table).
 
 Contacts are split by where the vehicle was when the node died (the body's front along x,
 against the opening at x = 0) and report the speed at contact.
@@ -54,7 +58,8 @@ def shielded_states(missions: int, seed: int, steps: int):
     from shield.runtime.settings import load_shield_settings
 
     params, cage, actor, profile = load_vehicle(), load_cage(), load_actor(), load_profile()
-    settings = dataclasses.replace(load_shield_settings(), deadline_ms=1e9)
+    # commands act at once here (no scheduled actuation: the proof's model matches this loop)
+    settings = dataclasses.replace(load_shield_settings(), deadline_ms=1e9, actuation_latency_s=0.0)
     rng = np.random.default_rng(seed)
     states, commands, outcomes = [], [], []
     half = PERCEPTION_HALF_WIDTHS
@@ -144,8 +149,16 @@ def main() -> int:
         "",
     ]
     for mode, mode_params in (
-        ("MANUAL (shipped): neutral = no thrust, 2 N buoyant", params),
-        ("depth hold, idealised: net buoyancy 0", dataclasses.replace(params, net_buoyancy_n=0)),
+        (
+            "neutral in MANUAL: no thrust, 2 N buoyant (a dead policy or perception: the "
+            "shield's fail-closed neutral)",
+            params,
+        ),
+        (
+            "neutral in depth hold, idealised as net buoyancy 0 (a dead shield: the driver's "
+            "dead-man asks for ALT_HOLD)",
+            dataclasses.replace(params, net_buoyancy_n=0),
+        ),
     ):
         collided, docked, speed = dead_man_outcomes(
             states, commands, mode_params, cage, args.hold_s, args.coast_s
