@@ -150,8 +150,8 @@ def main() -> int:
     ]
     for mode, mode_params in (
         (
-            "neutral in MANUAL: no thrust, 2 N buoyant (a dead policy or perception: the "
-            "shield's fail-closed neutral)",
+            "neutral in MANUAL: no thrust, 2 N buoyant (the shield's unverified neutral, e.g. "
+            "perception dead: no estimate once committed plans run out)",
             params,
         ),
         (
