@@ -10,27 +10,21 @@ import dataclasses
 import numpy as np
 import pytest
 
-from bus.messages import Command, StateEstimate
 from shield.plant.config_io import ConfigError
 from shield.plant.simulate import MATH_OPS, rk4_period
 from shield.reach.network import random_network
 from shield.runtime import candidates
 from shield.runtime import fast_reach as fast_reach_module
 from shield.runtime.actuation import time_margin
-from shield.runtime.decision import DecisionInput, Shield
+from shield.runtime.decision import Shield
 from shield.runtime.settings import load_shield_settings
 
-HALF = np.array([0.02, 0.02, 0.02, 0.02, 0.01, 0.01, 0.01, 0.01])
+# the same interval half-widths and decision inputs as ACT's tests
+from tests.test_runtime_act_decision import HALF, _inputs
+
 FAR = [-2.0, 0.0, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0]
 WIDE = np.array([1.9, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0])  # reaches the walls: nothing verifies
 L, D, T = 0.09, 0.01, 0.1
-
-
-def _settings(**changes):
-    base = dataclasses.replace(load_shield_settings(), horizon_steps=4, deadline_ms=1e6,
-                               observation_noise=(0.005,) * 8, actuation_latency_s=L,
-                               switch_jitter_s=D, correlated_start=True)  # fmt: skip
-    return dataclasses.replace(base, **changes)
 
 
 @pytest.fixture(scope="module")
@@ -38,10 +32,11 @@ def policy():
     return random_network(3, (8, 16, 4), ("relu", "tanh"), gain=0.3)
 
 
-def _inputs(mean, now, half=HALF, proposal=(0.3, 0.0, 0.0, 0.0)) -> DecisionInput:
-    estimate = StateEstimate.around(mean, half, stamp=now, seq=1)
-    command = Command.from_values(np.asarray(proposal), stamp=now, seq=2, source="policy")
-    return DecisionInput(estimate, command, now)
+def _settings(**changes):
+    base = dataclasses.replace(load_shield_settings(), horizon_steps=4, deadline_ms=1e6,
+                               observation_noise=(0.005,) * 8, actuation_latency_s=L,
+                               switch_jitter_s=D, correlated_start=True)  # fmt: skip
+    return dataclasses.replace(base, **changes)
 
 
 def _inside(states, lo, hi) -> bool:
