@@ -35,7 +35,10 @@ Fewer numpy calls (decision latency, issue 7), with the same bounds up to roundi
 - sums of magnitudes over the generator axis are matrix-vector products (abs_total), whose
   summation order, like any, is covered by the inflation that follows each of them;
 - a product's magnitude needs no pass over its generators: sum |g| <= (1 + U)^2 (|cb|
-  rho_a + |ca| rho_b) + W ETA, which the coefficient-error term already computes.
+  rho_a + |ca| rho_b) + W ETA, which the coefficient-error term already computes;
+- the wide passes run over whole contiguous rows (centre column included, then the centre
+  overwritten; abs_tail_total): the same operations on every generator, so the same
+  numbers, ~2x faster than over the strided generator columns (the jets -15-20 %).
 """
 
 from __future__ import annotations
@@ -63,6 +66,15 @@ def abs_total(x: np.ndarray) -> np.ndarray:
     model), is covered by the inflate_nonneg that every caller applies."""
     width = x.shape[-1]
     return (np.abs(x).reshape(-1, width) @ _ones(width)).reshape(x.shape[:-1])
+
+
+def abs_tail_total(full: np.ndarray) -> np.ndarray:
+    """abs_total(full[..., 1:]) (the generators of forms laid out centre first): |.| over the
+    whole contiguous rows (about twice as fast as over the strided generator columns), then
+    the same matrix-vector product on the generator columns (a strided view, no copy)."""
+    width = full.shape[-1] - 1
+    magnitude = np.abs(full)[..., 1:]
+    return (magnitude.reshape(-1, width) @ _ones(width)).reshape(full.shape[:-1])
 
 
 def abs_sum_up(x: np.ndarray) -> np.ndarray:
@@ -193,7 +205,7 @@ class Level:
         width = A.shape[-1] - 1
         m = A[:, :, 0]
         # radius of each argument: sum |g| + r (W + 1 roundings)
-        rho = rounding.inflate_nonneg(abs_total(A[..., 1:]) + a_r, width + 1)
+        rho = rounding.inflate_nonneg(abs_tail_total(A) + a_r, width + 1)
         k, n_mul = self.k, self.n_mul
         if n_mul == k:
             self._products(G, RM, A, a_r, rho)
@@ -225,14 +237,16 @@ class Level:
             value[part] = np.where(lo >= 0.0, 1.0, np.where(hi <= 0.0, -1.0, 0.0))
             s1[part] = 0.0
             extra[part] = np.where((lo >= 0.0) | (hi <= 0.0), 0.0, 1.0)
-        # the wide part: generators s1 gL + s2 gR, written in place
+        # the wide part: generators s1 gL + s2 gR, written in place (whole rows, centre
+        # column included, then the centre overwritten: contiguous passes run ~2x faster
+        # than over the generator columns alone, with the same operations on every generator)
         out = G[self.start : self.stop]
-        out[:, :, 0] = value
-        generators = out[:, :, 1:]
-        np.multiply(s1[:, :, None], A[:k, :, 1:], out=generators)
+        np.multiply(s1[:, :, None], A[:k], out=out)
         if n_mul:
-            generators[:n_mul] += m[:n_mul, :, None] * A[k:, :, 1:]
-        raw = abs_total(generators)
+            head = out[:n_mul]
+            np.add(head, np.multiply(m[:n_mul, :, None], A[k:]), out=head)
+        out[:, :, 0] = value
+        raw = abs_tail_total(out)
         abs_value = np.abs(value)
         # coefficient errors: products accumulated_error(|ca| rho_b + |cb| rho_a + |c|, 2,
         # W + 1); linearised single_op_error(|value| + sum |g|, W + 1)
@@ -254,11 +268,11 @@ class Level:
         rho_l, rho_r, r_l, r_r = rho[:k], rho[k:], a_r[:k], a_r[k:]
         abs_l, abs_r = np.abs(cl), np.abs(cr)
         value = cl * cr
+        # whole rows (centre column included, then overwritten): see evaluate()
         out = G[self.start : self.stop]
+        np.multiply(cr[:, :, None], A[:k], out=out)
+        np.add(out, np.multiply(cl[:, :, None], A[k:]), out=out)
         out[:, :, 0] = value
-        generators = out[:, :, 1:]
-        np.multiply(cr[:, :, None], A[:k, :, 1:], out=generators)
-        generators += cl[:, :, None] * A[k:, :, 1:]
         abs_value = np.abs(value)
         factor, underflow = _accumulated_factor(2, width + 1)
         total = abs_l * rho_r + abs_r * rho_l + abs_value

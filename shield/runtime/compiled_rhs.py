@@ -27,7 +27,7 @@ import numpy as np
 
 from shield.reach import rounding
 from shield.reach.affine_form import Affine, Dual, make_dual_ops
-from shield.runtime.compiled_levels import KINDS, Combination, Level, abs_total
+from shield.runtime.compiled_levels import KINDS, Combination, Level, abs_tail_total
 
 __all__ = ["CompiledRhs"]
 
@@ -215,7 +215,7 @@ class CompiledRhs:
         inputs = G[:n_in]
         # magnitude |c| + sum |g| + r (W + 2 roundings)
         RM[:n_in, 1] = rounding.inflate_nonneg(
-            np.abs(inputs[:, :, 0]) + abs_total(inputs[:, :, 1:]) + RM[:n_in, 0],
+            np.abs(inputs[:, :, 0]) + abs_tail_total(inputs) + RM[:n_in, 0],
             width + 2,
         )
         for level in self._levels:

@@ -19,6 +19,9 @@ A stage longer than `max_chunk` is taken in equal chunks. Each stage's whole-sta
 checked with the batch's safe_codes (every state on the way must be clear of the cage); a
 row whose enclosure is not validated or not clear stops, unverified. After every chunk the
 remainders become generators and at most max_generators stay (fast_reach's compaction).
+Rows whose start forms and commands are equal bit for bit (every candidate starts from the
+same estimate under the same already scheduled commands) are carried once per stage and
+copied (decision latency, issue 7).
 Rounding: through the fast_step / ageing helpers (shield.reach.rounding).
 Stage durations are the modelled times; the caller leaves room for the rounding of its
 float instants (actuation.prefix_stages widens every switch window by TIME_MARGIN_S).
@@ -99,6 +102,31 @@ def _pad(g: np.ndarray, width: int) -> np.ndarray:
     return np.concatenate([g, np.zeros(g.shape[:-1] + (width - g.shape[-1],))], axis=-1)
 
 
+def _distinct(c, g, r, lo, hi) -> tuple[np.ndarray, np.ndarray | None]:
+    """(first (D,), copies (R,) or None): the first of each group of rows whose forms and
+    commands are equal bit for bit, and for every row its group's position in `first`
+    (None: every row distinct). Equal inputs give equal enclosures: the steps work row by
+    row (only the summation order of a matrix product may depend on the batch size, which
+    the outward rounding covers either way)."""
+    rows = c.shape[0]
+    if rows < 2:
+        return np.arange(rows), None
+    key = np.concatenate([c, g.reshape(rows, -1), r, lo, hi], axis=1)
+    if not (key[1:] != key[0]).any():  # the common case: every row the same
+        same = key.view(np.int64) == key[0].view(np.int64)
+        if same.all():
+            return np.zeros(1, dtype=np.intp), np.zeros(rows, dtype=np.intp)
+    as_bytes = np.ascontiguousarray(key).view(np.dtype((np.void, key.shape[1] * key.itemsize)))
+    _, first, copies = np.unique(as_bytes.ravel(), return_index=True, return_inverse=True)
+    if first.size == rows:
+        return np.arange(rows), None
+    # keep the groups in the order of their first rows (copies indexes `first`)
+    order = np.argsort(first, kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    return first[order], rank[copies.ravel()]
+
+
 def _chunk(ev, x, lo, hi, h: float, settings):
     """One chunk of length h on rows in fast_step's layout: (end forms, box lo, hi (n, R),
     ok (R,)); exact rows by the Taylor step, switching rows by the any-switching enclosure."""
@@ -162,15 +190,22 @@ def run_prefix(
                 continue
             pieces = max(1, math.ceil(stage.duration / max_chunk))
             h = stage.duration / pieces
-            x = _transposed((c[rows], g[rows], r[rows]))
             lo, hi = stage.command_lo[rows], stage.command_hi[rows]
-            stage_lo, stage_hi = np.full((rows.size, n), np.inf), np.full((rows.size, n), -np.inf)
-            live = np.ones(rows.size, dtype=bool)
+            # rows with bit-identical start forms and commands (every candidate shares the
+            # estimate and the commands scheduled before it) are carried once, then copied
+            first, copies = _distinct(c[rows], g[rows], r[rows], lo, hi)
+            x = _transposed((c[rows[first]], g[rows[first]], r[rows[first]]))
+            lo, hi = lo[first], hi[first]
+            stage_lo, stage_hi = np.full((first.size, n), np.inf), np.full((first.size, n), -np.inf)
+            live = np.ones(first.size, dtype=bool)
             for _ in range(pieces):
                 x, b_lo, b_hi, chunk_ok = _chunk(ev, x, lo, hi, h, settings)
                 live &= chunk_ok
                 stage_lo, stage_hi = np.minimum(stage_lo, b_lo.T), np.maximum(stage_hi, b_hi.T)
                 x = _transposed(compact(*_transposed(x)))
+            if copies is not None:
+                x = (x[0][:, copies], x[1][:, copies], x[2][:, copies])
+                stage_lo, stage_hi, live = stage_lo[copies], stage_hi[copies], live[copies]
             codes = np.ones(rows.size, dtype=int)
             if live.any():
                 codes[live] = np.asarray(safe_codes(stage_lo[live], stage_hi[live]))
