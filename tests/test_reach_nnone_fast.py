@@ -13,31 +13,14 @@ from shield.reach import nn_linear_fast, nn_linear_paths
 from shield.reach.interval_propagation import interval_bounds
 from shield.reach.network import Layer, Network, network_forward, random_network
 from shield.reach.nn_reach import NetworkReachSettings, network_output_bounds
-from tests.test_reach_nn_propagate import PROBLEMS
+from tests.test_reach_nn_propagate import PROBLEMS, _assert_contains, _samples
 
-N_SAMPLES = 10_000
 OPTIMIZED = NetworkReachSettings(taylor_order=2, bernstein_order=1, mode="optimized")
 POLAR = NetworkReachSettings(taylor_order=2, bernstein_order=1, mode="polar")
 
 
 def _fast(network: Network, lo: np.ndarray, hi: np.ndarray, cap: int | None = 128):
     return nn_linear_fast.fast_output_bounds(network, lo, hi, True, cap, 32)
-
-
-def _samples(lo: np.ndarray, hi: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Uniform samples plus random corners of the box (extremes are likely there)."""
-    x = lo + (hi - lo) * rng.uniform(size=(N_SAMPLES, lo.shape[-1]))
-    corners = min(2 ** lo.shape[-1], 1024)
-    x[:corners] = np.where(rng.integers(0, 2, size=(corners, lo.shape[-1])).astype(bool), lo, hi)
-    return x
-
-
-def _assert_contains(lower: np.ndarray, upper: np.ndarray, outputs: np.ndarray) -> None:
-    assert np.all(np.isfinite(lower)) and np.all(np.isfinite(upper)), "non-finite bound"
-    # forward evaluation in floats has its own (tiny) rounding: 1e-12 relative slack for it
-    slack = 1e-12 * (1.0 + np.abs(outputs))
-    assert np.all(outputs >= lower - slack), (outputs.min(axis=0), lower)
-    assert np.all(outputs <= upper + slack), (outputs.max(axis=0), upper)
 
 
 def _assert_inside(inner: tuple, outer: tuple) -> None:
