@@ -3,12 +3,13 @@
 `python -m benchmarks deadman [--missions K] [--seed S] [--hold-s 0.3] [--coast-s 15]` writes
 benchmarks/results/deadman.md.
 
-The shield, in-process as in bench_shield_loop, flies K docking missions from the operational
-profile with perception-like intervals. Every true state along them is a moment at which a
-node could die. From each, the plant (RK4, the shield's model) is flown with the command last
-sent held for the driver's dead-man timeout and then neutral thrust for `coast_s`, as the
-driver does when approved commands stop (drivers/command_gate.py). Outcomes: the body touches
-the cage (collision), docks, or neither. Two modes of ArduSub are compared:
+The loop benchmark's shielded missions (bench_shield_loop.run_missions: K missions from the
+operational profile, perception-like intervals, commands acting at their scheduled instants).
+Every true state along them is a moment at which a node could die. From each, the plant (RK4,
+the shield's model) is flown with the command last sent held for the driver's dead-man
+timeout and then neutral thrust for `coast_s`, as the driver does when approved commands stop
+(drivers/command_gate.py). Outcomes: the body touches the cage (collision), docks, or neither.
+Two modes of ArduSub are compared:
 
 - MANUAL (the mission mode): neutral means no thrust; the vehicle is 2 N positively
   buoyant (configs/bluerov2.toml) and rises.
@@ -37,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.bench_shield_loop import MEAN_OFFSET_FRACTION, PERCEPTION_HALF_WIDTHS
+from benchmarks.bench_shield_loop import run_missions
 
 RESULTS = Path(__file__).resolve().parent / "results" / "deadman.md"
 CONTROL_PERIOD_S = 0.1
@@ -47,42 +48,16 @@ REGIONS = (("approach, front x < -0.3 m", -np.inf, -0.3), ("at the opening", -0.
 
 
 def shielded_states(missions: int, seed: int, steps: int):
-    """True states (M, 8) and sent commands (M, 4) along `missions` shielded missions, and
-    the missions' outcomes."""
-    from bus.messages import Command, StateEstimate
-    from policy.actor import load_actor
-    from shield.plant import load_cage, load_profile, load_vehicle
-    from shield.plant.geometry import body_collides, is_docked
-    from shield.plant.simulate import MATH_OPS, rk4_period
-    from shield.runtime.decision import DecisionInput, Shield
+    """True states (M, 8) and sent commands (M, 4) along `missions` shielded missions (the
+    loop benchmark's missions, configs/shield.toml as shipped), and the missions' outcomes."""
+    from shield.plant import load_cage, load_vehicle
     from shield.runtime.settings import load_shield_settings
 
-    params, cage, actor, profile = load_vehicle(), load_cage(), load_actor(), load_profile()
-    # commands act at once here (no scheduled actuation: the proof's model matches this loop)
-    settings = dataclasses.replace(load_shield_settings(), deadline_ms=1e9, actuation_latency_s=0.0)
-    rng = np.random.default_rng(seed)
-    states, commands, outcomes = [], [], []
-    half = PERCEPTION_HALF_WIDTHS
-    for start in profile.sample(rng, missions):
-        shield = Shield(settings, params=params, cage=cage)
-        state, outcome = np.array(start, dtype=float), "timeout"
-        for k in range(steps):
-            now = k * CONTROL_PERIOD_S
-            mean = state + rng.uniform(-1.0, 1.0, 8) * half * MEAN_OFFSET_FRACTION
-            estimate = StateEstimate.around(mean, half, stamp=now, seq=k)
-            proposal = Command.from_values(actor.act(mean), stamp=now, seq=k, source="policy")
-            sent = list(shield.decide(DecisionInput(estimate, proposal, now)).sent.as_tuple())
-            states.append(state.copy())
-            commands.append(sent)
-            state = np.array(rk4_period(list(state), sent, params, CONTROL_PERIOD_S, 5, MATH_OPS))
-            if body_collides(state[None], cage)[0]:
-                outcome = "collision"
-                break
-            if is_docked(state[None], cage)[0]:
-                outcome = "docked"
-                break
-        outcomes.append(outcome)
-    return np.array(states), np.array(commands), outcomes, params, cage
+    settings = dataclasses.replace(load_shield_settings(), deadline_ms=1e9)
+    results = run_missions(1.0, missions, seed, steps, settings)
+    states = np.array([s for r in results for s in r.states])
+    commands = np.array([c for r in results for c in r.sent])
+    return states, commands, [r.outcome for r in results], load_vehicle(), load_cage()
 
 
 def dead_man_outcomes(states, commands, params, cage, hold_s: float, coast_s: float):

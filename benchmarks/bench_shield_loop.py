@@ -54,7 +54,8 @@ SUBSTEP_S = 0.02  # RK4 substep of the simulated vehicle; collisions are checked
 @dataclass
 class MissionResult:
     """One mission: outcome "docked" | "collision" | "timeout", steps flown, per-decision
-    counts (verdict, reason class, command source) and decision times [ms]."""
+    counts (verdict, reason class, command source) and decision times [ms], and the true
+    state and the command sent at every decision."""
 
     outcome: str
     steps: int
@@ -65,6 +66,8 @@ class MissionResult:
     compute_ms: list[float] = field(default_factory=list)
     cpu_ms: list[float] = field(default_factory=list)
     unverified_neutral: int = 0
+    states: list[np.ndarray] = field(default_factory=list)
+    sent: list[np.ndarray] = field(default_factory=list)
 
 
 def reason_class(reason: str) -> str:
@@ -151,7 +154,9 @@ def fly_mission(shield, actor, start, scale, rng, steps, params, cage) -> Missio
             result.veto_reasons[reason_class(decision.reason)] += 1
         if decision.fallback == "neutral_unverified":
             result.unverified_neutral += 1
-        actuator.send(np.array(decision.sent.as_tuple()), now, decision.sent.apply_at)
+        result.states.append(state)
+        result.sent.append(np.array(decision.sent.as_tuple()))
+        actuator.send(result.sent[-1], now, decision.sent.apply_at)
         state = actuator.fly(state, now, now + 0.1, params, check)
         if collided:
             result.outcome, result.steps = "collision", k + 1

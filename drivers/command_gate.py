@@ -38,11 +38,19 @@ from drivers.manual_control import (
     validate_command,
 )
 
-__all__ = ["CommandGate", "GateOutput", "ScheduleSettings", "load_schedule_settings"]
+__all__ = [
+    "STALE_REASON",
+    "CommandGate",
+    "GateOutput",
+    "ScheduleSettings",
+    "load_schedule_settings",
+]
 
 # A command stamped this far in the future is bad input (clock skew between processes on one
 # machine is zero for CLOCK_MONOTONIC; this only absorbs float noise).
 _FUTURE_TOLERANCE_S = 0.05
+# The start of GateOutput.reason when the held command aged out (the dead-man fired).
+STALE_REASON = "stale command"
 # The dead-man's neutral goes out this long after the timeout (age > timeout_s, strictly).
 _STALE_MARGIN_S = 0.001
 # Scheduled commands held at once (the shield schedules one per period, L / T ahead).
@@ -241,5 +249,5 @@ class CommandGate:
         if current.stamp <= fresh_after:
             return GateOutput(NEUTRAL_COMMAND, "command predates link recovery", age)
         if age > self.timeout_s:
-            return GateOutput(NEUTRAL_COMMAND, f"stale command ({age:.3f} s old)", age)
+            return GateOutput(NEUTRAL_COMMAND, f"{STALE_REASON} ({age:.3f} s old)", age)
         return GateOutput(current.command, "fresh", age)

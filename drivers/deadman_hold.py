@@ -25,10 +25,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from drivers.command_gate import STALE_REASON
+
 __all__ = ["PASS_THROUGH_MODES", "DeadmanHold"]
 
 PASS_THROUGH_MODES = frozenset({"MANUAL", "STABILIZE", "ACRO"})
-_STALE = "stale command"  # CommandGate.output's reason when the held command aged out
 
 
 @dataclass
@@ -44,7 +45,7 @@ class DeadmanHold:
         if not self.hold_mode or mode is None:
             return None
         if self.left_mode is None:
-            stale = neutral_reason is not None and neutral_reason.startswith(_STALE)
+            stale = neutral_reason is not None and neutral_reason.startswith(STALE_REASON)
             if armed and stale and mode in PASS_THROUGH_MODES:
                 self.left_mode = mode
                 return self.hold_mode

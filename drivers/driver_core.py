@@ -150,7 +150,7 @@ class DriverCore:
             self._timer, self._timer_due = timer, due
             timer.start()
 
-    def _on_due(self, due: float, scheduled: bool = True) -> None:
+    def _on_due(self, due: float, scheduled: bool) -> None:
         """The timer: at `due`, send the command that starts acting then (scheduled) or the
         dead-man's neutral of a command that has just gone stale."""
         # a timed wait never returns early by more than clock rounding; never send before

@@ -157,8 +157,8 @@ def main(config: NodeConfig) -> int:
             if start_pending and driver.link_up and time.monotonic() >= next_start_try:
                 next_start_try = time.monotonic() + 2.0
                 start_pending = not _start_vehicle(driver, mode, arm_on_start)
-            stats = driver.stats()
-            heartbeat = driver.telemetry().heartbeat
+            stats, snapshot = driver.stats(), driver.telemetry()
+            heartbeat = snapshot.heartbeat
             if heartbeat is not None and (mode_request is None or not mode_request.is_alive()):
                 neutral = stats.get("last_neutral_reason") if stats.get("deadman_neutral") else None
                 wanted = hold.update(heartbeat.armed, heartbeat.mode, neutral)
@@ -168,7 +168,7 @@ def main(config: NodeConfig) -> int:
                     )
                     mode_request.start()
             now = time.monotonic()
-            telemetry.put(telemetry_message(driver.telemetry(), stats, now, telemetry.next_seq()))
+            telemetry.put(telemetry_message(snapshot, stats, now, telemetry.next_seq()))
             for name in ("manual_control_sent", "manual_control_neutral", "link_losses",
                          "scheduled_sends", "schedule_max_late_s",
                          "schedule_late_sends"):  # fmt: skip
