@@ -55,8 +55,13 @@ def _verify(plant, lo, hi, previous, first, tail, verifier_jitter, age=0.0, olde
     stages = prefix_stages(_schedule(previous, older), -age, L, verifier_jitter, T,
                            first[None], None if tail is None else tail[None])  # fmt: skip
     held = first if tail is None else tail
+    return _one_row(dynamics, lo, hi, held, stages)
+
+
+def _one_row(dynamics, lo, hi, held, stages, check=_always_safe):
+    """fast_reach of one row holding `held` (4,) after the prefix `stages`."""
     return fast_reach(dynamics, None, lo[None], hi[None], held[None], np.array([False]), STEPS,
-                      T, None, _always_safe, prefix=stages)  # fmt: skip
+                      T, None, check, prefix=stages)  # fmt: skip
 
 
 def _escapes(plant, result, x0, previous, first, tail, e0, e1, age=0.0, older=None,
@@ -210,36 +215,11 @@ def test_a_failed_prefix_stops_the_row_unverified(plant) -> None:
     params, dynamics = plant
     lo, hi, commands = _case(np.random.default_rng(5))
     stages = [PrefixStage(0.05, commands[:1], commands[:1])]
-    blocked = fast_reach(
-        dynamics,
-        None,
-        lo[None],
-        hi[None],
-        commands[1:2],
-        np.array([False]),
-        STEPS,
-        T,
-        None,
-        lambda a, b: np.ones(a.shape[0], int),
-        prefix=stages,
-    )
+    blocked = _one_row(dynamics, lo, hi, commands[1], stages, lambda a, b: np.ones(a.shape[0], int))
     assert not blocked.verified[0] and blocked.steps_done[0] == 0
     assert "before step 1" in blocked.reasons[0]
     huge = [PrefixStage(50.0, -np.ones((1, 4)), np.ones((1, 4)))]
-    diverged = fast_reach(dynamics, None, lo[None], hi[None], commands[1:2], np.array([False]),
-                          STEPS, T, None, _always_safe, prefix=huge)  # fmt: skip
+    diverged = _one_row(dynamics, lo, hi, commands[1], huge)
     assert not diverged.verified[0] and diverged.steps_done[0] == 0
     with pytest.raises(ValueError, match="prefix stage 0"):
-        fast_reach(
-            dynamics,
-            None,
-            lo[None],
-            hi[None],
-            commands[1:2],
-            np.array([False]),
-            STEPS,
-            T,
-            None,
-            _always_safe,
-            prefix=[PrefixStage(-1.0, commands[:1], commands[:1])],
-        )
+        _one_row(dynamics, lo, hi, commands[1], [PrefixStage(-1.0, commands[:1], commands[:1])])
