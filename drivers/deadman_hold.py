@@ -26,6 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from drivers.command_gate import STALE_REASON
+from drivers.telemetry import ARDUSUB_MODES, mode_number
 
 __all__ = ["PASS_THROUGH_MODES", "DeadmanHold"]
 
@@ -34,10 +35,15 @@ PASS_THROUGH_MODES = frozenset({"MANUAL", "STABILIZE", "ACRO"})
 
 @dataclass
 class DeadmanHold:
-    """hold_mode: the mode asked for on a dead-man event ("" = never change modes)."""
+    """hold_mode: the mode asked for on a dead-man event, a name or number ("" = never change
+    modes); kept as the name heartbeats report. An unknown mode is a ValueError."""
 
-    hold_mode: str = "ALT_HOLD"
+    hold_mode: str | int = "ALT_HOLD"
     left_mode: str | None = None  # the mode we asked to leave, while holding
+
+    def __post_init__(self) -> None:
+        if self.hold_mode != "":
+            self.hold_mode = ARDUSUB_MODES[mode_number(self.hold_mode)]
 
     def update(self, armed: bool, mode: str | None, neutral_reason: str | None) -> str | None:
         """The mode to ask for now, or None. neutral_reason: the gate's reason for its

@@ -124,9 +124,10 @@ def main(config: NodeConfig) -> int:
         mode = node_table.get("mode", "")
         if mode:
             mode_number(mode)
-        deadman_mode = node_table.get("deadman_mode", "ALT_HOLD")
-        if deadman_mode:
-            mode_number(deadman_mode)
+        try:
+            hold = DeadmanHold(node_table.get("deadman_mode", "ALT_HOLD"))
+        except ValueError as err:
+            raise ValueError(f"key 'node.deadman_mode': {err}") from err
         arm_on_start = node_table.get("arm_on_start", False)
         if not isinstance(arm_on_start, bool):
             raise ValueError(
@@ -150,7 +151,7 @@ def main(config: NodeConfig) -> int:
         telemetry = node.publisher(keys.DRIVER_TELEMETRY, Telemetry)
         period = 1.0 / rate
         start_pending = bool(mode) or arm_on_start
-        hold, mode_request = DeadmanHold(deadman_mode), None
+        mode_request = None
         next_start_try = 0.0
         while node.sleep(period):
             node.tick()

@@ -77,3 +77,16 @@ def test_the_driver_sends_the_dead_man_neutral_at_the_timeout_not_at_its_next_ti
     neutral = [t for t, is_neutral in sends if is_neutral]
     assert neutral, sends
     assert 0.1 < neutral[0] - stamp < 0.2
+
+
+def test_the_hold_mode_is_kept_as_the_name_heartbeats_report_and_an_unknown_one_is_refused() -> (
+    None
+):
+    import pytest
+
+    for spelling in ("alt_hold", 2):
+        hold = DeadmanHold(spelling)
+        assert hold.update(True, "MANUAL", STALE) == "ALT_HOLD"
+        assert hold.update(True, "ALT_HOLD", None) == "MANUAL"  # released: names compare
+    with pytest.raises(ValueError, match="BOGUS"):
+        DeadmanHold("BOGUS")
