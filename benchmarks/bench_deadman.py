@@ -19,7 +19,8 @@ Two modes of ArduSub are compared:
   ALT_HOLD when its dead-man fires (drivers/deadman_hold.py): this is the shipped behaviour
   when the shield (or the bus) dies. A dead policy leaves the shield sending verified
   fallbacks; a dead perception leaves it without an estimate, so once its committed plans run
-  out it sends unverified neutral in MANUAL (the first table).
+  out it sends unverified neutral in MANUAL, and after 0.3 s of that the driver holds depth
+  too (drivers/deadman_hold.UnverifiedNeutralWatch; the third table).
 
 Contacts are split by where the vehicle was when the node died (the body's front along x,
 against the opening at x = 0) and report the speed at contact.
@@ -60,24 +61,38 @@ def shielded_states(missions: int, seed: int, steps: int):
     return states, commands, [r.outcome for r in results], load_vehicle(), load_cage()
 
 
-def dead_man_outcomes(states, commands, params, cage, hold_s: float, coast_s: float):
-    """Fly every state with its command held `hold_s`, then neutral for `coast_s`."""
+def dead_man_outcomes(states, commands, cage, hold_s: float, phases):
+    """Fly every state with its command held `hold_s` (under the first phase's parameters),
+    then neutral through `phases`, a sequence of (VehicleParams, seconds) flown one after the
+    other (e.g. MANUAL for a while, then depth hold). Returns collided, docked (M,) and the
+    speed at contact (M,)."""
     from shield.plant.simulate import simulate
 
     hold_periods = int(round(hold_s / CONTROL_PERIOD_S))
-    periods = hold_periods + int(round(coast_s / CONTROL_PERIOD_S))
-    period = {"k": 0}
+    current = np.array(states, dtype=float)
+    collided = np.zeros(len(states), dtype=bool)
+    docked = np.zeros(len(states), dtype=bool)
+    speed = np.zeros(len(states))
+    for index, (params, seconds) in enumerate(phases):
+        held = hold_periods if index == 0 else 0
+        periods = held + int(round(seconds / CONTROL_PERIOD_S))
+        period = {"k": 0}
 
-    def dead_man(batch: np.ndarray) -> np.ndarray:
-        k = period["k"]
-        period["k"] += 1
-        return commands if k < hold_periods else np.zeros((len(batch), 4))
+        def dead_man(batch: np.ndarray, held: int = held, period: dict = period) -> np.ndarray:
+            k = period["k"]
+            period["k"] += 1
+            return commands if k < held else np.zeros((len(batch), 4))
 
-    result = simulate(states, dead_man, periods, params, cage=cage, record=True)
-    index = np.arange(len(states))
-    contact_step = np.clip(result.collision_step, 0, periods)
-    contact_speed = np.linalg.norm(result.states[index, contact_step, 4:7], axis=1)
-    return result.collided, result.docked, contact_speed
+        going = ~(collided | docked)
+        result = simulate(current, dead_man, periods, params, cage=cage, record=True)
+        rows = np.arange(len(current))
+        contact_step = np.clip(result.collision_step, 0, periods)
+        contact_speed = np.linalg.norm(result.states[rows, contact_step, 4:7], axis=1)
+        speed = np.where(going & result.collided, contact_speed, speed)
+        collided |= going & result.collided
+        docked |= going & result.docked
+        current = result.final_states
+    return collided, docked, speed
 
 
 def _table(states, collided, docked, speed, cage) -> list[str]:
@@ -123,21 +138,26 @@ def main() -> int:
         f"{args.hold_s} s (dead-man timeout), then neutral for {args.coast_s} s.",
         "",
     ]
-    for mode, mode_params in (
+    depth_hold = dataclasses.replace(params, net_buoyancy_n=0)
+    unverified_s = 0.3  # configs: the driver's node.unverified_hold_s (drivers/node.py)
+    for mode, phases in (
         (
-            "neutral in MANUAL: no thrust, 2 N buoyant (the shield's unverified neutral, e.g. "
-            "perception dead: no estimate once committed plans run out)",
-            params,
+            "neutral in MANUAL: no thrust, 2 N buoyant (what a dead perception gave before the "
+            "driver held depth on the shield's unverified neutral)",
+            [(params, args.coast_s)],
         ),
         (
             "neutral in depth hold, idealised as net buoyancy 0 (a dead shield: the driver's "
             "dead-man asks for ALT_HOLD)",
-            dataclasses.replace(params, net_buoyancy_n=0),
+            [(depth_hold, args.coast_s)],
+        ),
+        (
+            f"a dead perception, shipped: the shield's unverified neutral in MANUAL for "
+            f"{unverified_s} s, then the driver's depth hold (idealised as above)",
+            [(params, unverified_s), (depth_hold, args.coast_s - unverified_s)],
         ),
     ):
-        collided, docked, speed = dead_man_outcomes(
-            states, commands, mode_params, cage, args.hold_s, args.coast_s
-        )
+        collided, docked, speed = dead_man_outcomes(states, commands, cage, args.hold_s, phases)
         lines += [f"## {mode}", "", header, "|---|---|---|---|---|",
                   *_table(states, collided, docked, speed, cage), ""]  # fmt: skip
     args.output.write_text("\n".join(lines))

@@ -38,6 +38,7 @@ __all__ = [
     "SimTruth",
     "StateEstimate",
     "Telemetry",
+    "UNVERIFIED_NEUTRAL_SOURCE",
 ]
 
 # Sizes of the docking state and the command (shield.plant.state defines the names; the bus
@@ -50,6 +51,9 @@ _BYTES_PER_PIXEL = {"mono8": 1, "bgr8": 3, "rgb8": 3}
 VERDICTS = ("approve", "veto", "fail_closed")
 HEALTH_STATUSES = ("ok", "warn", "alarm", "error", "stopped")
 MISSION_OUTCOMES = ("docked", "collision", "timeout")
+# Command.source of the shield's fail-closed output: neutral that no proof covers (no valid
+# estimate, or no candidate verified); the driver holds depth when it lasts.
+UNVERIFIED_NEUTRAL_SOURCE = "fallback:neutral_unverified"
 
 
 # Field makers (a dataclasses.Field must not be shared between fields, hence functions).
@@ -144,7 +148,8 @@ class StateEstimate:
 class Command:
     """A thrust command in the body frame, each component in [-1, 1] (CONTRACTS.md 1).
 
-    source: who made it, e.g. "policy", "shield", "fallback:neutral", "driver:deadman".
+    source: who made it, e.g. "policy", "shield", "fallback:neutral", "driver:deadman",
+    UNVERIFIED_NEUTRAL_SOURCE.
     apply_at: when the command is to start acting [monotonic s, the clock of `stamp`]: the
     driver holds it until then and sends it at that instant (the shield's proof assumes the
     previous command acts until apply_at; drivers/command_gate.py). None (the default, and

@@ -16,6 +16,15 @@ pass-through mode (MANUAL / STABILIZE / ACRO: an operator's depth or position ho
 alone), and only for staleness: "no command yet" at start or a rejected command keeps its
 neutral without a mode change.
 
+The same hold covers a shield that is alive but can verify nothing (perception dead, no
+estimate; or no candidate proven): it then sends unverified neutral, which the gate forwards as
+fresh, so the dead-man never fires and the vehicle floats up in MANUAL. `UnverifiedNeutralWatch`
+turns a run of the shield's unverified neutral longer than `hold_after_s` (0.3 s, the dead-man's
+own bound on how long a command may act unproven) into the same hold; the first verified
+command ends it. Perception models the applied command as unknown while the vehicle is in a
+mode that is not pass-through (perception/node.py), so its interval does not assume MANUAL
+thrust that ArduSub's depth controller is overriding.
+
 Outside this: while commands are fresh again but the mode change back is still on its way
 (one COMMAND_LONG round trip, milliseconds), the vehicle is still in depth hold; the shield's
 proof does not cover that moment.
@@ -23,14 +32,18 @@ proof does not cover that moment.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+from bus.messages import UNVERIFIED_NEUTRAL_SOURCE
 from drivers.command_gate import STALE_REASON
-from drivers.telemetry import ARDUSUB_MODES, mode_number
+from drivers.telemetry import ARDUSUB_MODES, PASS_THROUGH_MODES, mode_number
 
-__all__ = ["PASS_THROUGH_MODES", "DeadmanHold"]
+__all__ = ["PASS_THROUGH_MODES", "UNVERIFIED_REASON", "DeadmanHold", "UnverifiedNeutralWatch"]
 
-PASS_THROUGH_MODES = frozenset({"MANUAL", "STABILIZE", "ACRO"})
+# The start of the reason UnverifiedNeutralWatch gives (a hold trigger like STALE_REASON).
+UNVERIFIED_REASON = "unverified neutral"
+_HOLD_TRIGGERS = (STALE_REASON, UNVERIFIED_REASON)
 
 
 @dataclass
@@ -47,11 +60,12 @@ class DeadmanHold:
 
     def update(self, armed: bool, mode: str | None, neutral_reason: str | None) -> str | None:
         """The mode to ask for now, or None. neutral_reason: the gate's reason for its
-        neutral output (None while it forwards a fresh command)."""
+        neutral output, or UnverifiedNeutralWatch's reason (None while it forwards a fresh,
+        verified command)."""
         if not self.hold_mode or mode is None:
             return None
         if self.left_mode is None:
-            stale = neutral_reason is not None and neutral_reason.startswith(STALE_REASON)
+            stale = neutral_reason is not None and neutral_reason.startswith(_HOLD_TRIGGERS)
             if armed and stale and mode in PASS_THROUGH_MODES:
                 self.left_mode = mode
                 return self.hold_mode
@@ -67,3 +81,31 @@ class DeadmanHold:
         """The vehicle refused (or never acknowledged) `requested`: try again next time."""
         if requested == self.hold_mode:
             self.left_mode = None
+
+
+@dataclass
+class UnverifiedNeutralWatch:
+    """How long the shield has sent nothing but unverified neutral (its fail-closed output).
+
+    hold_after_s [s]: a run at least this long is a hold trigger (`reason`). Times are the
+    commands' own stamps and the driver's monotonic clock (one clock on one computer)."""
+
+    hold_after_s: float = 0.3
+    since: float | None = None  # stamp of the first unverified neutral of the current run
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.hold_after_s) and self.hold_after_s >= 0.0):
+            raise ValueError(f"hold_after_s must be finite and >= 0, got {self.hold_after_s!r}")
+
+    def observe(self, source: str, stamp: float) -> None:
+        """A command arrived from the shield (its source and stamp)."""
+        if source != UNVERIFIED_NEUTRAL_SOURCE:
+            self.since = None
+        elif self.since is None:
+            self.since = stamp
+
+    def reason(self, now: float) -> str | None:
+        """The hold trigger at `now`, or None."""
+        if self.since is None or now - self.since < self.hold_after_s:
+            return None
+        return f"{UNVERIFIED_REASON} from the shield for {now - self.since:.2f} s"

@@ -16,6 +16,8 @@ Optional [node] table of the config file:
     deadman_mode = "ALT_HOLD"  # asked for when approved commands stop (the dead-man fires),
                              # the mode left asked back when they resume ("" = never;
                              # drivers/deadman_hold.py)
+    unverified_hold_s = 0.3  # the same hold after this long of nothing but the shield's
+                             # unverified neutral (perception dead, nothing proven)
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from bus import keys
 from bus.messages import Command, Telemetry
 from bus.node import NodeConfig, run_node
 from drivers.command_gate import load_schedule_settings
-from drivers.deadman_hold import DeadmanHold
+from drivers.deadman_hold import DeadmanHold, UnverifiedNeutralWatch
 from drivers.mavlink_driver import DriverError, load_driver_settings, make_driver
 from drivers.telemetry import TelemetrySnapshot, mode_number
 
@@ -128,6 +130,10 @@ def main(config: NodeConfig) -> int:
             hold = DeadmanHold(node_table.get("deadman_mode", "ALT_HOLD"))
         except ValueError as err:
             raise ValueError(f"key 'node.deadman_mode': {err}") from err
+        try:
+            unverified = UnverifiedNeutralWatch(float(node_table.get("unverified_hold_s", 0.3)))
+        except ValueError as err:
+            raise ValueError(f"key 'node.unverified_hold_s': {err}") from err
         arm_on_start = node_table.get("arm_on_start", False)
         if not isinstance(arm_on_start, bool):
             raise ValueError(
@@ -141,6 +147,7 @@ def main(config: NodeConfig) -> int:
 
         def on_command(received: Any) -> None:
             command: Command = received.message
+            unverified.observe(command.source, command.stamp)
             reason = driver.submit_command(
                 *command.as_tuple(), stamp=command.stamp, apply_at=command.apply_at
             )
@@ -162,6 +169,7 @@ def main(config: NodeConfig) -> int:
             heartbeat = snapshot.heartbeat
             if heartbeat is not None and (mode_request is None or not mode_request.is_alive()):
                 neutral = stats.get("last_neutral_reason") if stats.get("deadman_neutral") else None
+                neutral = neutral or unverified.reason(time.monotonic())
                 wanted = hold.update(heartbeat.armed, heartbeat.mode, neutral)
                 if wanted is not None:
                     mode_request = threading.Thread(

@@ -21,9 +21,14 @@ import logging
 import math
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+from drivers.telemetry import PASS_THROUGH_MODES
 from perception.config import CONFIG_DIR, load_camera, load_marker, load_perception
 from perception.interval import Estimate
+
+if TYPE_CHECKING:
+    from bus.messages import Telemetry
 
 __all__ = [
     "COMMAND_FRESH_S",
@@ -94,6 +99,18 @@ class AppliedCommands:
             if start <= t:
                 return command if t - start <= COMMAND_FRESH_S else None
         return None
+
+
+def model_command(
+    applied: AppliedCommands, now: float, telemetry: Telemetry | None
+) -> tuple[float, float, float, float] | None:
+    """The command the vehicle model may assume at `now`: the applied one, but None (unknown)
+    while the autopilot reports a mode that is not pass-through (the driver's dead-man depth
+    hold: ArduSub's depth controller, not the command, sets the heave thrust then) or is
+    disarmed (no thrust whatever the command)."""
+    if telemetry is not None and (telemetry.mode not in PASS_THROUGH_MODES or not telemetry.armed):
+        return None
+    return applied.at(now)
 
 
 class RateBuffer:
@@ -261,11 +278,14 @@ def main(config) -> int:
                 core.restart()
             now = time.monotonic()
             applied.observe(commands.latest())
+            latest_telemetry = telemetry.latest()
             published = core.step(
                 now,
                 frame=fresh("frame", frames),
                 telemetry=fresh("telemetry", telemetry),
-                command=applied.at(now),
+                command=model_command(
+                    applied, now, latest_telemetry.message if latest_telemetry else None
+                ),
             )
             for estimate, stamp in published:
                 estimates.put(to_message(estimate, stamp, estimates.next_seq()))

@@ -90,3 +90,72 @@ def test_the_hold_mode_is_kept_as_the_name_heartbeats_report_and_an_unknown_one_
         assert hold.update(True, "ALT_HOLD", None) == "MANUAL"  # released: names compare
     with pytest.raises(ValueError, match="BOGUS"):
         DeadmanHold("BOGUS")
+
+
+def test_a_run_of_unverified_neutral_longer_than_the_hold_time_is_a_hold_trigger() -> None:
+    from bus.messages import UNVERIFIED_NEUTRAL_SOURCE
+    from drivers.deadman_hold import UnverifiedNeutralWatch
+
+    watch = UnverifiedNeutralWatch(hold_after_s=0.3)
+    assert watch.reason(5.0) is None  # nothing seen yet
+    watch.observe(UNVERIFIED_NEUTRAL_SOURCE, 10.0)
+    watch.observe(UNVERIFIED_NEUTRAL_SOURCE, 10.1)  # the run keeps its first stamp
+    assert watch.reason(10.29) is None
+    reason = watch.reason(10.31)
+    assert reason is not None
+    hold = DeadmanHold("ALT_HOLD")
+    assert hold.update(True, "MANUAL", reason) == "ALT_HOLD"
+    assert hold.update(True, "ALT_HOLD", watch.reason(10.5)) is None  # still holding
+    watch.observe("shield", 10.6)  # a verified command ends the run ...
+    assert watch.reason(11.0) is None
+    assert hold.update(True, "ALT_HOLD", watch.reason(11.0)) == "MANUAL"  # ... and the hold
+    watch.observe("fallback:back_off", 11.1)  # a verified fallback is not unverified neutral
+    assert watch.reason(12.0) is None
+
+
+def test_the_watch_refuses_a_bad_hold_time() -> None:
+    import pytest
+
+    from drivers.deadman_hold import UnverifiedNeutralWatch
+
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="hold_after_s"):
+            UnverifiedNeutralWatch(hold_after_s=bad)
+
+
+def test_the_shield_s_fail_closed_command_carries_the_source_the_driver_watches_for() -> None:
+    import time
+
+    import numpy as np
+
+    from bus.messages import UNVERIFIED_NEUTRAL_SOURCE, Command
+    from shield.reach.network import random_network
+    from shield.runtime.decision import DecisionInput, Shield
+    from shield.runtime.settings import load_shield_settings
+
+    network = random_network(3, (8, 16, 4), ("relu", "tanh"), gain=0.3)
+    shield = Shield(load_shield_settings(), network=network)
+    now = time.monotonic()
+    proposal = Command.from_values(np.full(4, 0.5), stamp=now, seq=1, source="policy")
+    decision = shield.decide(DecisionInput(None, proposal, now))  # no estimate: fail closed
+    assert decision.verdict == "fail_closed"
+    assert decision.sent.source == UNVERIFIED_NEUTRAL_SOURCE
+
+
+def test_perception_models_the_command_as_unknown_outside_pass_through_modes() -> None:
+    import dataclasses
+
+    from bus.messages import Command, Telemetry
+    from bus.pubsub import Received
+    from perception.node import AppliedCommands, model_command
+
+    applied = AppliedCommands()
+    command = Command.from_values((0.4, 0.0, 0.1, 0.0), stamp=1.0, seq=1, source="shield")
+    applied.observe(Received(message=command, key="shield/command", received=1.0))
+    manual = Telemetry(stamp=1.0, seq=1, connected=True, armed=True, mode="MANUAL")
+    assert model_command(applied, 1.05, manual) == command.as_tuple()
+    assert model_command(applied, 1.05, None) == command.as_tuple()  # no telemetry: as before
+    for other in (dataclasses.replace(manual, mode="ALT_HOLD"),
+                  dataclasses.replace(manual, mode="UNKNOWN"),
+                  dataclasses.replace(manual, armed=False)):  # fmt: skip
+        assert model_command(applied, 1.05, other) is None
