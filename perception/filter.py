@@ -38,6 +38,7 @@ __all__ = ["DockingKalman", "FilterSnapshot", "transition", "process_noise", "wr
 N_FILTER = 8
 N_MEAS = 4
 log = logging.getLogger(__name__)
+_GATE_LOG_INTERVAL_S = 1.0  # at most one "sample gated" warning per this much sample time
 
 
 def wrap_angle(angle: float) -> float:
@@ -125,6 +126,7 @@ class DockingKalman:
         self._rate_gate = {m: float(chi2.ppf(settings.gate_probability, m)) for m in (1, 2, 3)}
         self.rate_updates = 0
         self.rate_rejections = 0
+        self._gate_logged_at, self._gate_logged_count = -math.inf, 0
         self._rejections = 0
         self.snapshot: FilterSnapshot | None = None
         # The posterior carried past the last frame by rate samples alone (see extend).
@@ -205,7 +207,13 @@ class DockingKalman:
         distance2 = float(innovation @ np.linalg.solve(s_matrix, innovation))
         if distance2 > self._rate_gate[len(idx)]:
             self.rate_rejections += 1
-            log.warning("%s sample gated: d^2 = %.1f", sample.source, distance2)
+            # One line a second at most: after a collision (the vehicle stops dead) or a
+            # mission change the samples disagree with the filter in bursts of dozens.
+            if sample.stamp - self._gate_logged_at >= _GATE_LOG_INTERVAL_S:
+                more = self.rate_rejections - self._gate_logged_count - 1
+                since = f" (and {more} more since the last report)" if more else ""
+                log.warning("%s sample gated: d^2 = %.1f%s", sample.source, distance2, since)
+                self._gate_logged_at, self._gate_logged_count = sample.stamp, self.rate_rejections
             return
         gain = np.linalg.solve(s_matrix, h @ kf.P).T
         kf.x = kf.x + gain @ innovation.reshape(-1, 1)

@@ -246,3 +246,22 @@ def test_stub_sends_gyro_and_dvl_with_their_noise_and_the_driver_forwards_them()
     samples, refused = telemetry_samples(message, 5.1, SENSORS)
     assert refused == [] and [s.source for s in samples] == ["gyro", "DVL"]
     assert samples[0].stamp == pytest.approx(5.0) and samples[1].stamp == pytest.approx(5.05)
+
+
+def test_a_burst_of_gated_samples_logs_one_warning_a_second(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    kf = DockingKalman(SETTINGS.filter, step_s=0.1)
+    pose = np.array([-1.5, 0.0, 0.0, 0.0])
+    kf.update(pose, POSE_SIGMA, 0.0)
+    kf.update(pose, POSE_SIGMA, 0.1)
+    caplog.set_level(logging.WARNING, logger="perception.filter")
+    for k in range(20):  # 2 s of frames, each with a wildly wrong gyro sample (5 rad/s)
+        frame = 0.2 + 0.1 * k
+        kf.update(
+            pose, POSE_SIGMA, frame, rates=[gyro_measurement(5.0, frame - 0.01, frame, SENSORS)]
+        )
+    assert kf.rate_rejections == 20 and kf.rate_updates == 0  # every one dropped ...
+    warnings = [r.getMessage() for r in caplog.records if "gated" in r.getMessage()]
+    assert len(warnings) == 2  # ... but reported once a second
+    assert "and 9 more since the last report" in warnings[1]
