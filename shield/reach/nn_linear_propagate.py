@@ -32,7 +32,7 @@ at the input; U = 2^-53, ETA = 2^-1074):
   as symbols (lam <= 1; lam r's rounding is inside e), or up(up(lam r + e) + floors), and
   exactly 0 for stably inactive neurons (the model is 0: lam = 0, no error);
   tanh / sigmoid: up(up(|lam| q) + up(|lam| q_floor)) (+ e when not symbolic; e an upper
-  bound from `rounding` helpers, see `nn_linear_fast.smooth_fit`).
+  bound from `rounding` helpers, see `nn_linear_fits.smooth_fit`).
 So every rounding is bounded with `shield.reach.rounding`; the models equal the general
 path's up to rounding terms (tests/test_reach_nn2_propagate.py). Where this path does not
 decide (a non-finite input or intermediate bound, more fresh symbols in a row than the cap, a
@@ -47,15 +47,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from shield.reach import rounding
-from shield.reach.nn_linear_fast import (
-    _activation,
-    _affine,
-    _bound,
-    _identity_v,
-    fresh_symbols,
-    relu_fit,
-    smooth_fit,
-)
+from shield.reach.nn_linear_fast import _activation, _affine, _bound, _identity_v
+from shield.reach.nn_linear_fits import fresh_symbols, relu_fit, smooth_fit
 from shield.reach.nn_linear_plan import error_floor, network_plan
 
 if TYPE_CHECKING:
