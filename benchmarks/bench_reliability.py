@@ -13,6 +13,12 @@ from environment variables so that a quick run and the full run share one script
     REL_BENCH_CELLS       cells for the cells/s figures
     REL_BENCH_BIG         cells of the measured large run on the two-core pool (0: skip)
     REL_BENCH_RAY         1 to include Ray with two local workers
+    REL_BENCH_SUBCELLS    sub-cells of the partitions estimate in that assessment (1000)
+    REL_BENCH_BINS        partition bins to compare there, ";"-separated lists of 8 (default:
+                          configs/reliability.toml's); the first is the assessment's own
+    REL_BENCH_PARTS       comma-separated parts to run (pipeline, table, taylor, assessment,
+                          cells); when set, the results are appended to the results file as a
+                          new dated section instead of replacing it
 
 Results go to benchmarks/results/reliability.md (+ reliability_width.png).
 """
@@ -22,6 +28,7 @@ from __future__ import annotations
 import datetime as dt
 import os
 import platform
+import shlex
 import statistics
 import sys
 import tempfile
@@ -298,12 +305,21 @@ def _assessment(n_missions: int) -> list[str]:
     from shield.reliability.docking import docking_system
     from shield.reliability.executor import ExecutorSettings
     from shield.reliability.logs import MissionRecord, write_mission_log
+    from shield.reliability.partition_estimate import load_partition_settings
 
     x = load_profile().sample(np.random.default_rng(7), n_missions)
+    partitions = load_partition_settings()
+    partitions = replace(partitions, subcells=_env_int("REL_BENCH_SUBCELLS", partitions.subcells))
+    bin_sets = [
+        tuple(int(b) for b in group.split(","))
+        for group in os.environ.get("REL_BENCH_BINS", "").split(";")
+        if group.strip()
+    ] or [partitions.bins]
     settings = AssessmentSettings(
         radius=_radius(),
         split_budget=_env_int("REL_BENCH_SPLIT", 8),
         mc_samples=1000,
+        partitions=replace(partitions, bins=bin_sets[0]),
         executor=ExecutorSettings(kind="local", workers=2, chunk_size=16, progress=False),
     )
     with tempfile.TemporaryDirectory() as tmp:
@@ -313,9 +329,12 @@ def _assessment(n_missions: int) -> list[str]:
             [MissionRecord(f"m{i}", s.tolist(), None, i * 10**10) for i, s in enumerate(x)],
         )
         t = time.perf_counter()
+        cpu = time.process_time()
         a = assess([path], docking_system(), settings)
         seconds = time.perf_counter() - t
-    e, mc, v = a.estimate, a.monte_carlo, a.verified_mc
+        cpu = time.process_time() - cpu
+        others = [_other_bins(a, replace(partitions, bins=b)) for b in bin_sets[1:]]
+    e, mc, v, p = a.estimate, a.monte_carlo, a.verified_mc, a.partitions
     statuses = {k: sum(r.status == k for r in a.run.results) for k in ("verified", "partial")}
     statuses |= {k: sum(r.status == k for r in a.run.results) for k in ("unknown", "violated")}
     verified = statuses["verified"]
@@ -337,13 +356,77 @@ def _assessment(n_missions: int) -> list[str]:
         f"| verified Monte Carlo pfd / upper (binomial {v.binomial_upper:.4g}, bootstrap) | "
         f"{v.pfd:.4g} / {v.pfd_upper:.4g} |",
         f"| simulated failures inside proven-safe cells (must be 0) | {v.contradictions} |",
+        f"| **partitions pfd / bootstrap upper** ({len(p.parts)} partitions, bins "
+        f"{list(p.parts.bins)}, {p.n_subcells} sub-cells {p.subcell_status}, "
+        f"{int(p.proven_whole.sum())} proven whole; the default `--estimate`) | "
+        f"**{p.pfd:.4g} / {p.pfd_upper:.4g}** |",
+        f"| stratified Monte Carlo on the sub-cells' draws (+ uncovered {p.uncovered:.2g}) | "
+        f"{p.stratified_mc:.4g} |",
+        f"| sub-cell draws failed in simulation although proven safe (must be 0); partitions"
+        f" with mc_i > f_i | {p.contradictions}; {int(np.sum(p.mc_rate > p.failure))} |",
+        f"| certified safe OP mass (union of every proven box; the only non-statistical"
+        f" figure) | {a.certified_mass:.3g} |",
         f"| conservative vs Monte Carlo | {a.conservative} |",
-        f"| wall time (2 workers) | {seconds:.0f} s: "
+        f"| wall time (2 workers) | {seconds:.0f} s (CPU of the main process {cpu:.0f} s): "
         + ", ".join(f"{k} {val:.0f}" for k, val in a.seconds.items())
         + " |",
         "",
+        "Per partition (G = OP mass, f = share of sub-cells not proven safe, mc = share failing"
+        " in simulation):",
+        "",
+        "| partition | G | sub-cells | f | mc | whole |",
+        "|---|---|---|---|---|---|",
     ]
+    split = [j for j, b in enumerate(p.parts.bins) if b > 1]
+    names = a.state_names
+    for i in np.argsort(-p.parts.mass):
+        box = ", ".join(
+            f"{names[j]} [{p.parts.lo[i, j]:.2f}, {p.parts.hi[i, j]:.2f}]" for j in split
+        )
+        lines.append(
+            f"| {box} | {p.parts.mass[i]:.3g} | {p.n_sub[i]} | {p.failure[i]:.3f} | "
+            f"{p.mc_rate[i]:.3f} | {p.whole_status[i]} |"
+        )
+    lines.append("")
+    if others:
+        lines += [
+            "Other partition bins on the same missions and OP (same sub-cell budget):",
+            "",
+            "| bins | partitions | sub-cells | pfd | upper | stratified MC | wall s |",
+            "|---|---|---|---|---|---|---|",
+            *others,
+            "",
+        ]
     return lines
+
+
+def _other_bins(a, partitions) -> str:
+    """One table row: the partitions estimate with other bins on the assessment's OP."""
+    from shield.reliability.docking import docking_system
+    from shield.reliability.partition_estimate import run_partition_estimate
+    from shield.reliability.verdicts import VerifyCells
+
+    system = docking_system()
+    s = a.settings
+    t = time.perf_counter()
+    p = run_partition_estimate(
+        a.profile,
+        a.samples,
+        VerifyCells(system.verifier, s.split_budget),
+        system.failure_fn,
+        np.asarray(s.radius, dtype=np.float64),
+        partitions,
+        s.profile,
+        s.estimate.confidence,
+        s.estimate.bootstrap,
+        s.estimate.seed,
+        s.executor,
+    )
+    seconds = time.perf_counter() - t
+    return (
+        f"| {list(partitions.bins)} | {len(p.parts)} | {p.n_subcells} | {p.pfd:.4g} | "
+        f"{p.pfd_upper:.4g} | {p.stratified_mc:.4g} | {seconds:.0f} |"
+    )
 
 
 def _pipeline() -> list[str]:
@@ -424,26 +507,38 @@ def main() -> int:
         "no observation noise (Monte Carlo runs the policy on the true state).",
         "",
     ]
-    lines += _pipeline()
+    selected = {x.strip() for x in os.environ.get("REL_BENCH_PARTS", "").split(",") if x.strip()}
+    unknown = selected - {"pipeline", "table", "taylor", "assessment", "cells"}
+    if unknown:
+        raise SystemExit(f"REL_BENCH_PARTS: unknown parts {sorted(unknown)}")
+
+    def wanted(part: str) -> bool:
+        return not selected or part in selected
+
+    if wanted("pipeline"):
+        lines += _pipeline()
     from threadpoolctl import threadpool_limits
 
-    parts = [
+    parts = []
+    if wanted("table"):
         # One core, as in the paper's table: one process, one BLAS thread.
-        (
-            "time table",
-            lambda: _single_thread(threadpool_limits, _affine_time_table, n_intervals, steps),
-        ),
-    ]
-    if n_taylor:
+        parts.append(
+            (
+                "time table",
+                lambda: _single_thread(threadpool_limits, _affine_time_table, n_intervals, steps),
+            )
+        )
+    if n_taylor and wanted("taylor"):
         parts.append(
             (
                 "Taylor time table",
                 lambda: _single_thread(threadpool_limits, _time_table, n_taylor, 10),
             )
         )
-    if n_missions:
+    if n_missions and wanted("assessment"):
         parts.append(("assessment", lambda: _assessment(n_missions)))
-    parts.append(("cells/s", lambda: _cells_per_second(n_cells, steps, use_ray, n_big)))
+    if wanted("cells"):
+        parts.append(("cells/s", lambda: _cells_per_second(n_cells, steps, use_ray, n_big)))
     for name, part in parts:
         try:
             lines += part()
@@ -460,6 +555,10 @@ def main() -> int:
         "draws and counts every draw not proven safe as a failure: never below Monte Carlo on the",
         "same draws; its gap to Monte Carlo is the draws whose cell holds a colliding start found",
         "by the search (violated, though the draw itself did not collide) or is not proven.",
+        "The partitions estimate (the default --estimate) sums, over a coarse grid, each",
+        "partition's exact OP mass times the share of its sub-cells (cells around draws from",
+        "the OP conditioned on the partition) not proven safe, plus the mass outside the grid;",
+        "the stratified Monte Carlo simulates the same draws, so it can never exceed it.",
         "The table's times are for one interval per call; batched (chunks of 16, the cells/s",
         "table) a cell costs several times less.",
         "",
@@ -478,11 +577,22 @@ def main() -> int:
         f"Command: `REL_BENCH_INTERVALS={n_intervals} REL_BENCH_TAYLOR={n_taylor} "
         f"REL_BENCH_MISSIONS={n_missions} REL_BENCH_SPLIT={_env_int('REL_BENCH_SPLIT', 8)} "
         f"REL_BENCH_CELLS={n_cells} REL_BENCH_BIG={n_big} "
-        f"REL_BENCH_STEPS={steps} REL_BENCH_RADIUS={_radius()} REL_BENCH_RAY={int(use_ray)} "
-        ".venv/bin/python -m benchmarks reliability`",
+        f"REL_BENCH_STEPS={steps} REL_BENCH_RADIUS={_radius()} REL_BENCH_RAY={int(use_ray)}"
+        + "".join(
+            f" {k}={shlex.quote(os.environ[k])}"
+            for k in ("REL_BENCH_SUBCELLS", "REL_BENCH_BINS", "REL_BENCH_PARTS")
+            if k in os.environ
+        )
+        + " .venv/bin/python -m benchmarks reliability`",
     ]
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "reliability.md").write_text("\n".join(lines) + "\n")
+    path = RESULTS / "reliability.md"
+    if selected and path.exists():
+        # A partial run adds a dated section; the earlier measurements stay.
+        lines[0] = f"## Partial run ({', '.join(sorted(selected))})"
+        path.write_text(path.read_text().rstrip("\n") + "\n\n" + "\n".join(lines) + "\n")
+    else:
+        path.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 

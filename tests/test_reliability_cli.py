@@ -68,7 +68,8 @@ def test_json_summary_report_and_resume(tmp_path, capsys):
     }
     assert summary["missions"] == 120 and summary["cells"] == 120
     assert summary["mc_samples"] == 1000
-    assert 0.0 < summary["mc_pfd"] < summary["pfd"] <= summary["pfd_upper"] <= 1.0
+    assert 0.0 < summary["mc_pfd"] <= summary["pfd_upper"] <= 1.0
+    assert summary["pfd"] <= summary["pfd_upper"]
     assert "broken.mcap" in captured.err and "truncated" in captured.err
     report = (out / "report.md").read_text()
     assert "reliability = 1 - pfd" in report and "broken.mcap" in report
@@ -76,11 +77,23 @@ def test_json_summary_report_and_resume(tmp_path, capsys):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     details = json.loads((out / "summary.json").read_text())
     assert details["cells_cached"] == 0 and details["conservative_vs_monte_carlo"]
+    # the default estimate is the partitions one; the others stay in the details
+    assert (summary["pfd"], summary["pfd_upper"]) == (
+        details["partitions_pfd"],
+        details["partitions_pfd_upper"],
+    )
+    assert details["partitions_stratified_mc_pfd"] <= summary["pfd"]
+    assert details["partitions_contradictions"] == 0 and details["partitions_subcells"] >= 1000
+    assert details["cells_pfd"] > summary["mc_pfd"] and "verified_mc_pfd" in details
+    # the union of every proven box holds at least the verified mission cells' mass
+    assert 1.0 - details["cells_pfd"] - 1e-12 <= details["certified_safe_mass"] <= 1.0
+    assert "Partitions estimate" in report and "certified safe OP mass" in report
     assert details["kl"][0]["n"] == 100
     # Run again: every cell comes from the cache and the figures are the same.
     assert main(argv) == 0
     again = json.loads(capsys.readouterr().out)
     assert again == summary
+    # every cell (mission cells, partitions, sub-cells, draws' cells) comes from the cache
     assert json.loads((out / "summary.json").read_text())["cells_cached"] == 120
 
 
@@ -122,6 +135,8 @@ def test_grid_cells_from_the_command_line(tmp_path, capsys):
         (["--address", "127.0.0.1:6379"], "--address"),
         (["--system", "nowhere:thing"], "--system"),
         (["--bandwidth", "huge"], "--bandwidth"),
+        (["--subcells", "-1"], "--subcells"),
+        (["--no-partitions"], "--no-partitions"),
     ],
 )
 def test_bad_arguments_exit_2_with_a_message(tmp_path, capsys, extra, message):
@@ -170,6 +185,8 @@ def test_docking_system_end_to_end_on_a_short_horizon(tmp_path, capsys):
             "serial",
             "--bootstrap",
             "20",
+            "--subcells",
+            "24",
             "--no-progress",
             "--json",
         ]
@@ -181,4 +198,6 @@ def test_docking_system_end_to_end_on_a_short_horizon(tmp_path, capsys):
     assert details["cell_status"].get("violated", 0) + details["cell_status"].get("unknown", 0) == 1
     assert summary["pfd_upper"] >= summary["pfd"] > 0 and summary["mc_samples"] == 64
     assert details["conservative_vs_monte_carlo"]
+    assert details["partitions_contradictions"] == 0
+    assert summary["pfd"] >= details["partitions_stratified_mc_pfd"]
     assert "why not verified" in (tmp_path / "r" / "report.md").read_text()

@@ -54,8 +54,10 @@ def test_verified_mc_counts_exactly_the_draws_the_exact_verifier_cannot_prove():
 def test_summary_keeps_its_keys_and_reports_the_chosen_estimate():
     system = ThresholdSystem(0.2)
     keys = {"missions", "cells", "pfd", "pfd_upper", "mc_samples", "mc_pfd", "mc_pfd_upper"}
-    cells = assess_samples(_missions(120), system, _settings(mc_samples=300))
+    cells = assess_samples(_missions(120), system, _settings(mc_samples=300, reported="cells"))
     assert set(summary(cells)) == keys and summary(cells)["pfd"] == cells.estimate.pfd
+    default = assess_samples(_missions(120), system, _settings(mc_samples=300))
+    assert set(summary(default)) == keys and summary(default)["pfd"] == default.partitions.pfd
     chosen = assess_samples(
         _missions(120), system, _settings(mc_samples=300, reported="verified-mc")
     )

@@ -21,12 +21,34 @@ from shield.reliability.executor import ExecutorSettings, RunReport, run_cells
 from shield.reliability.kl import KLPoint, kl_convergence
 from shield.reliability.logs import LogReadResult, read_flight_logs
 from shield.reliability.montecarlo import MonteCarloResult, monte_carlo
-from shield.reliability.partitions import Cells, clip_to_support, grid_cells, radius_cells
+from shield.reliability.partition_estimate import (
+    PartitionEstimate,
+    PartitionSettings,
+    run_partition_estimate,
+)
+from shield.reliability.partitions import (
+    Cells,
+    clip_to_support,
+    disjoint_union,
+    grid_cells,
+    radius_cells,
+)
 from shield.reliability.profile import OperationalProfile, ProfileSettings, fit_profile
-from shield.reliability.verdicts import CellVerifier, VerifyCells
+from shield.reliability.verdicts import CellResult, CellVerifier, VerifyCells
 from shield.reliability.verified_mc import VerifiedMonteCarlo, draw_cells, verified_monte_carlo
 
-__all__ = ["Assessment", "AssessmentSettings", "ReliabilitySystem", "assess", "assess_samples"]
+__all__ = [
+    "REPORTED_ESTIMATES",
+    "Assessment",
+    "AssessmentSettings",
+    "ReliabilitySystem",
+    "assess",
+    "assess_samples",
+    "certified_safe_mass",
+]
+
+# What the summary's pfd / pfd_upper can be (the first is the default).
+REPORTED_ESTIMATES = ("partitions", "cells", "verified-mc")
 
 
 class ReliabilitySystem(Protocol):
@@ -48,8 +70,10 @@ class AssessmentSettings:
     per active component instead (None = radius cells); grid_margin: how many of the OP's
     largest kernel widths the grid extends beyond the samples. split_budget: verifier boxes
     per cell (1 = no splitting). mc_samples: Monte Carlo runs (0 = none). verified_mc: also
-    verify a cell around every Monte Carlo draw (verified_mc.py). reported: which estimate
-    the summary's pfd / pfd_upper are, "cells" (OP mass of verified cells) or "verified-mc"."""
+    verify a cell around every Monte Carlo draw (verified_mc.py). partitions: settings of the
+    partitions estimate (partition_estimate.py; None = skip it). reported: which estimate the
+    summary's pfd / pfd_upper are: "partitions" (OP mass x failure of coarse partitions),
+    "cells" (OP mass of verified cells) or "verified-mc"."""
 
     radius: float | tuple[float, ...] = 0.005
     grid: int | None = None
@@ -59,17 +83,20 @@ class AssessmentSettings:
     mc_samples: int = 1000
     mc_seed: int = 1
     verified_mc: bool = True
-    reported: str = "cells"
+    reported: str = "partitions"
+    partitions: PartitionSettings | None = field(default_factory=PartitionSettings)
     profile: ProfileSettings = field(default_factory=ProfileSettings)
     estimate: EstimateSettings = field(default_factory=EstimateSettings)
     executor: ExecutorSettings = field(default_factory=ExecutorSettings)
 
     def __post_init__(self) -> None:
-        if self.reported not in ("cells", "verified-mc"):
+        if self.reported not in REPORTED_ESTIMATES:
             raise ValueError(
-                "AssessmentSettings.reported must be 'cells' or 'verified-mc', "
+                f"AssessmentSettings.reported must be one of {REPORTED_ESTIMATES}, "
                 f"got {self.reported!r}"
             )
+        if self.reported == "partitions" and self.partitions is None:
+            raise ValueError("AssessmentSettings.reported 'partitions' needs partitions settings")
 
 
 @dataclass(frozen=True)
@@ -87,16 +114,24 @@ class Assessment:
     state_names: tuple[str, ...]
     seconds: dict[str, float]
     verified_mc: VerifiedMonteCarlo | None = None
+    partitions: PartitionEstimate | None = None
+    certified_mass: float | None = None
 
     @property
     def conservative(self) -> bool:
-        """Both verified estimates are at least as pessimistic as Monte Carlo's point estimate
-        (and verified Monte Carlo met no simulated failure in a proven-safe cell)."""
+        """Every verified estimate is at least as pessimistic as Monte Carlo's point estimate,
+        and no simulated failure met a proven-safe draw (verified Monte Carlo, sub-cells)."""
+        part = self.partitions
+        if part is not None and part.contradictions:
+            return False
         if self.monte_carlo is None:
             return True
+        mc_pfd = self.monte_carlo.pfd
         vmc = self.verified_mc
-        return self.estimate.pfd_upper >= self.monte_carlo.pfd and (
-            vmc is None or (vmc.pfd_upper >= self.monte_carlo.pfd and vmc.contradictions == 0)
+        return (
+            self.estimate.pfd_upper >= mc_pfd
+            and (vmc is None or (vmc.pfd_upper >= mc_pfd and vmc.contradictions == 0))
+            and (part is None or part.pfd_upper >= mc_pfd)
         )
 
     @property
@@ -104,6 +139,8 @@ class Assessment:
         """(pfd, pfd_upper) of the estimate chosen by settings.reported."""
         if self.settings.reported == "verified-mc" and self.verified_mc is not None:
             return self.verified_mc.pfd, self.verified_mc.pfd_upper
+        if self.settings.reported == "partitions" and self.partitions is not None:
+            return self.partitions.pfd, self.partitions.pfd_upper
         return self.estimate.pfd, self.estimate.pfd_upper
 
 
@@ -169,6 +206,26 @@ def assess_samples(
             mc, draw_run.results, profile, settings.estimate.bootstrap, settings.estimate.seed
         )
         seconds["verified_mc"] = time.perf_counter() - t
+    part = None
+    if settings.partitions is not None:
+        t = time.perf_counter()
+        part = run_partition_estimate(
+            profile,
+            x,
+            fn,
+            system.failure_fn,
+            np.asarray(settings.radius, dtype=np.float64),
+            settings.partitions,
+            settings.profile,
+            settings.estimate.confidence,
+            settings.estimate.bootstrap,
+            settings.estimate.seed,
+            settings.executor,
+        )
+        seconds["partitions"] = time.perf_counter() - t
+    t = time.perf_counter()
+    certified = certified_safe_mass(profile, run.results, part, settings.estimate)
+    seconds["certified_mass"] = time.perf_counter() - t
     return Assessment(
         logs,
         x,
@@ -183,7 +240,45 @@ def assess_samples(
         tuple(system.state_names),
         seconds,
         vmc,
+        part,
+        certified,
     )
+
+
+def certified_safe_mass(
+    profile: OperationalProfile,
+    mission_results: Sequence[CellResult],
+    part: PartitionEstimate | None,
+    settings: EstimateSettings,
+) -> float:
+    """OP mass of the union of every box proven safe: the mission cells' verified boxes, the
+    partitions proven whole and the sub-cells' verified boxes (exact, rounded down; see
+    estimate.py). Given the fitted OP this is not statistical: every state in it is proven."""
+    results = list(mission_results)
+    if part is not None:
+        for lo, hi, ok in zip(part.parts.lo, part.parts.hi, part.proven_whole, strict=True):
+            if ok:
+                results.append(CellResult("verified", lo[None], hi[None], 1))
+        results.append(CellResult("partial", part.proven_lo, part.proven_hi, 1))
+    d = profile.n_dims
+    lo = np.concatenate([np.zeros((0, d)), *(r.verified_lo for r in results)])
+    hi = np.concatenate([np.zeros((0, d)), *(r.verified_hi for r in results)])
+    lo, hi, keep = clip_to_support(lo, hi, profile)
+    if not keep.any():
+        return 0.0
+    pieces = disjoint_union(lo[keep], hi[keep], max_pieces_per_box=settings.max_pieces_per_box)
+    # Each piece's mass is rounded down by its worst-case rounding error (see estimate.py), so
+    # the certified mass stays a lower bound; an incomplete union only drops pieces.
+    unit = 2.0**-53
+    per_piece = (5 * d + profile.n_components + 2) * unit
+    masses = np.concatenate(
+        [
+            profile.box_mass(pieces.lo[s : s + 2048], pieces.hi[s : s + 2048])
+            for s in range(0, pieces.lo.shape[0], 2048)
+        ]
+    )
+    total = float(np.sum(np.maximum(0.0, masses - per_piece)))
+    return min(1.0, total * (1 - masses.size * unit))
 
 
 def assess(

@@ -21,6 +21,7 @@ would be counted twice.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -76,23 +77,25 @@ def radius_cells(samples: np.ndarray, radius: float | np.ndarray) -> Cells:
 def grid_cells(
     bounds_lo: np.ndarray,
     bounds_hi: np.ndarray,
-    n_per_dim: int,
+    n_per_dim: int | Sequence[int],
     max_cells: int = 200_000,
 ) -> Cells:
     """A regular grid over [bounds_lo, bounds_hi] (d,), n_per_dim cells on every component
-    with a positive width (a component with lo == hi gets one degenerate cell)."""
+    with a positive width (one number for all, or (d,) per component); a component with
+    lo == hi gets one degenerate cell. Cells are in C order (the last component fastest)."""
     blo = np.asarray(bounds_lo, dtype=np.float64)
     bhi = np.asarray(bounds_hi, dtype=np.float64)
     if blo.shape != bhi.shape or blo.ndim != 1 or np.any(~np.isfinite(blo)) or np.any(blo > bhi):
         raise ValueError("grid_cells: bounds must be finite (d,) arrays with lo <= hi")
-    if n_per_dim < 1:
-        raise ValueError(f"grid_cells: n_per_dim must be >= 1, got {n_per_dim}")
-    counts = np.where(bhi > blo, n_per_dim, 1)
+    per_dim = np.broadcast_to(np.asarray(n_per_dim), blo.shape)
+    if per_dim.dtype.kind not in "iu" or np.any(per_dim < 1):
+        raise ValueError(f"grid_cells: n_per_dim must be integers >= 1, got {n_per_dim}")
+    counts = np.where(bhi > blo, per_dim, 1)
     total = int(np.prod(counts, dtype=np.float64))
     if total > max_cells:
         raise ValueError(
-            f"grid_cells: {n_per_dim} cells on each of {int((bhi > blo).sum())} components is "
-            f"{total} cells, more than the limit {max_cells}; use fewer or the radius cells"
+            f"grid_cells: {counts.tolist()} cells per component is {total} cells, more than"
+            f" the limit {max_cells}; use fewer or the radius cells"
         )
     edges = [np.linspace(lo, hi, c + 1) for lo, hi, c in zip(blo, bhi, counts, strict=True)]
     index = np.stack(np.meshgrid(*[np.arange(c) for c in counts], indexing="ij"), -1)

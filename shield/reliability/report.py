@@ -3,7 +3,8 @@
 Files written into the output directory: report.md, summary.json, op_kl.png (the OP's
 marginals over the samples and its KL convergence), cells.png (cell verdicts over two state
 axes), pfd.png (the interval estimate with its bootstrap band against the number of
-missions, and Monte Carlo with its Clopper-Pearson bound against the number of runs).
+missions, Monte Carlo with its Clopper-Pearson bound against the number of runs, and the
+partitions estimate with its bootstrap bound against the number of sub-cells).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from shield.reliability.assess import Assessment
+from shield.reliability.report_partitions import partition_details, partition_lines
 
 __all__ = ["summary", "write_report"]
 
@@ -64,6 +66,8 @@ def _details(a: Assessment) -> dict[str, Any]:
         "reported_estimate": a.settings.reported,
         "cells_pfd": e.pfd,
         "cells_pfd_upper": e.pfd_upper,
+        "certified_safe_mass": a.certified_mass,
+        **partition_details(a),
         **_vmc_details(a),
         "seconds": a.seconds,
         "kl": [{"n": p.n_samples, "kl": p.kl, "stderr": p.stderr} for p in a.kl],
@@ -71,7 +75,11 @@ def _details(a: Assessment) -> dict[str, Any]:
     }
 
 
-_REPORTED = {"cells": "interval (cell mass)", "verified-mc": "verified Monte Carlo"}
+_REPORTED = {
+    "partitions": "partitions (OP mass x share of sub-cells not proven safe)",
+    "cells": "interval (cell mass)",
+    "verified-mc": "verified Monte Carlo",
+}
 
 
 def _vmc_details(a: Assessment) -> dict[str, Any]:
@@ -213,9 +221,19 @@ def _plot_pfd(a: Assessment, path: Path) -> None:
         n, p, up = a.verified_mc.running()
         ax.plot(n, p, color="#2ca02c", label="verified Monte Carlo pfd (draws not proven safe)")
         ax.plot(n, up, color="#2ca02c", ls="--", label="its Clopper-Pearson upper")
+    part = a.partitions
+    if part is not None and part.running_n.size:
+        n = part.running_n
+        ax.plot(
+            n, part.running_pfd, color="#9467bd", lw=2, label="partitions pfd (first n sub-cells)"
+        )
+        ax.plot(n, part.running_upper, color="#9467bd", ls="--", label="its bootstrap upper")
+        ax.plot(
+            n, part.running_mc, color="#9467bd", ls=":", label="stratified Monte Carlo, same draws"
+        )
     ax.set_xscale("log")
     ax.set_ylim(-0.02, 1.02)
-    ax.set_xlabel("samples (missions for the interval estimate, draws for both Monte Carlo curves)")
+    ax.set_xlabel("samples (missions: interval; draws: Monte Carlo curves; sub-cells: partitions)")
     ax.set_ylabel("probability of failure per docking")
     ax.legend(fontsize=7)
     fig.tight_layout()
@@ -263,7 +281,19 @@ def write_report(a: Assessment, out_dir: str | Path) -> Path:
         "",
         "| quantity | value |",
         "|---|---|",
-        f"| probability of failure per docking, pfd (interval-based) | {_fmt(e.pfd)} |",
+        *(
+            [
+                f"| **pfd, partitions estimate** (the default; see its section) |"
+                f" **{_fmt(a.partitions.pfd)}** |",
+                f"| its bootstrap upper ({a.partitions.confidence:.0%}) |"
+                f" {_fmt(a.partitions.pfd_upper)} |",
+                f"| **certified safe OP mass** (every state in it proven safe; the only"
+                f" non-statistical figure) | {_fmt(a.certified_mass)} |",
+            ]
+            if a.partitions is not None
+            else []
+        ),
+        f"| probability of failure per docking, pfd (interval-based, cell mass) | {_fmt(e.pfd)} |",
         f"| pfd upper bound ({e.confidence:.0%}, bootstrap over missions, "
         f"{e.bootstrap_pfd.size} replicates) | {_fmt(e.pfd_upper)} |",
         f"| reliability = 1 - pfd | {_fmt(1 - e.pfd)} |",
@@ -291,7 +321,19 @@ def write_report(a: Assessment, out_dir: str | Path) -> Path:
         "",
         f"The summary's pfd is the {_REPORTED[s.reported]} estimate.",
     ]
-    lines += ["", "![pfd against samples](pfd.png)", ""]
+    lines += [
+        "",
+        "![pfd against samples](pfd.png)",
+        "",
+        "In the plot, purple is the partitions estimate (the paper's sum over coarse partitions,"
+        " each partition's failure the share of its sampled sub-cells the verifier did not"
+        " prove safe; dashed: its bootstrap bound; dotted: Monte Carlo on the same draws), red"
+        " the cell-mass estimate (OP mass of the verified cells; near 1 in 8 dimensions)."
+        " Blue is plain Monte Carlo with its Clopper-Pearson bound and green verified Monte"
+        " Carlo (Monte Carlo's draws, each counted failing unless its cell is proven safe).",
+        "",
+        *partition_lines(a),
+    ]
     if mc is not None and not a.conservative:
         lines += [
             "**Warning:** Monte Carlo finds more failures than the interval bound allows: the"

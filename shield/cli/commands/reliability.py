@@ -7,10 +7,11 @@ import importlib
 import json
 import math
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 NAME = "reliability"
-HELP = "Offline reliability from MCAP flight logs: OP, verified cells, pfd vs Monte Carlo."
+HELP = "Offline reliability from MCAP flight logs: OP, partitions and verified cells, pfd vs MC."
 
 DEFAULT_SYSTEM = "shield.reliability.docking:docking_system"
 
@@ -39,11 +40,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--estimate",
-        choices=("cells", "verified-mc"),
-        default="cells",
-        help="which estimate pfd / pfd_upper report: OP mass of verified cells, or the Monte"
-        " Carlo draws each proven safe or counted failing (both are always in the report)",
+        choices=("partitions", "cells", "verified-mc"),
+        default="partitions",
+        help="which estimate pfd / pfd_upper report: 'partitions' (OP mass of coarse partitions"
+        " x the share of their sampled sub-cells not proven safe), 'cells' (OP mass of"
+        " verified cells: the formal certified mass) or 'verified-mc' (the Monte Carlo draws"
+        " each proven safe or counted failing); all are in the report",
     )
+    parser.add_argument(
+        "--subcells",
+        type=int,
+        default=None,
+        help="sub-cells of the partitions estimate (default: [partitions] subcells in the config)",
+    )
+    parser.add_argument("--no-partitions", action="store_true", help="skip the partitions estimate")
     parser.add_argument(
         "--no-verified-mc",
         action="store_true",
@@ -90,6 +100,7 @@ def run(args: argparse.Namespace) -> int:
     from shield.reliability.assess import AssessmentSettings, assess
     from shield.reliability.estimate import EstimateSettings
     from shield.reliability.executor import ExecutorSettings
+    from shield.reliability.partition_estimate import load_partition_settings
     from shield.reliability.profile import ProfileSettings
     from shield.reliability.report import summary, write_report
 
@@ -109,6 +120,15 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--mc-samples: need >= 0, got {args.mc_samples}")
         if args.estimate == "verified-mc" and (args.no_verified_mc or args.mc_samples == 0):
             raise ValueError("--estimate verified-mc needs Monte Carlo draws (--mc-samples > 0)")
+        if args.estimate == "partitions" and args.no_partitions:
+            raise ValueError("--estimate partitions cannot go with --no-partitions")
+        if args.subcells is not None and args.subcells < 0:
+            raise ValueError(f"--subcells: need >= 0, got {args.subcells}")
+        partitions = None
+        if not args.no_partitions:
+            partitions = load_partition_settings(args.config)
+            if args.subcells is not None:
+                partitions = replace(partitions, subcells=args.subcells)
         if args.address is not None and args.executor != "ray":
             raise ValueError("--address only applies with --executor ray")
         out = Path(args.out)
@@ -119,6 +139,7 @@ def run(args: argparse.Namespace) -> int:
             mc_samples=args.mc_samples,
             verified_mc=not args.no_verified_mc,
             reported=args.estimate,
+            partitions=partitions,
             profile=ProfileSettings(method=args.profile, bandwidth=bandwidth),
             estimate=EstimateSettings(confidence=args.confidence, bootstrap=args.bootstrap),
             executor=ExecutorSettings(
@@ -145,7 +166,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"report: {report}")
         print(
             f"missions {result['missions']}, cells {result['cells']}: pfd {result['pfd']:.4g} "
-            f"(upper {result['pfd_upper']:.4g}); Monte Carlo {result['mc_pfd']} "
-            f"(upper {result['mc_pfd_upper']}) from {result['mc_samples']} runs"
+            f"(upper {result['pfd_upper']:.4g}, {args.estimate} estimate); Monte Carlo "
+            f"{result['mc_pfd']} (upper {result['mc_pfd_upper']}) from {result['mc_samples']}"
+            f" runs; certified safe OP mass {assessment.certified_mass:.4g}"
         )
     return 0
