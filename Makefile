@@ -15,6 +15,9 @@ $(BIN)/python:
 $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/pip install -q "torch==2.13.0"
 	$(BIN)/pip install -q -e ".[dev]"
+	# the shield's compiled level kernels (numba, cache=True): compiled once here, not in a
+	# node's first start
+	$(BIN)/python -m shield.runtime.level_kernels
 	touch $(STAMP)
 
 test: $(STAMP)

@@ -131,9 +131,9 @@ def test_the_start_box_is_wider_than_the_estimate_by_the_latency(policy) -> None
 
     original = candidates.verify_group
 
-    def spy(shield_, network, noise, feedback, group, lo, hi, starts=None, stages_of=None):
+    def spy(shield_, network, noise, feedback, group, lo, hi, starts=None, *rest):
         rows.extend(starts or [])
-        return original(shield_, network, noise, feedback, group, lo, hi, starts, stages_of)
+        return original(shield_, network, noise, feedback, group, lo, hi, starts, *rest)
 
     candidates.verify_group = spy
     try:

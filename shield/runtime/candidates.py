@@ -30,7 +30,10 @@ from shield.runtime.settings import FallbackCandidate
 NOISE_SLACK = 1e-6  # relative: feedback rows are verified for noise * (1 + NOISE_SLACK)
 
 __all__ = ["Row", "RowStart", "split_box", "candidate_rows", "row_groups", "verify_group",
-           "verify_rows", "check_candidates"]  # fmt: skip
+           "verify_rows", "check_candidates", "approval_settled"]  # fmt: skip
+
+# settle(rows, verified (R,), failed (R,)) -> (R,) bool: rows whose outcome no longer matters
+Settle = Callable[[list, np.ndarray, np.ndarray], np.ndarray]
 
 
 def split_box(
@@ -130,12 +133,17 @@ def verify_group(
     hi,
     starts: list[RowStart] | None = None,
     stages_of: Callable | None = None,
+    settle: Settle | None = None,
 ) -> list[Check]:
     """Verify one group's rows from the box (bisected along split_dims) in ONE batch; with
     `starts`, each row from its own box (a tail row: its held command from step 2 on); with
     `stages_of(firsts (R, 4), tails (R, 4), NaN: none) -> [PrefixStage]`, each row from the
-    box through its prefix (a backup: its held tail from step 2 on)."""
-    from shield.runtime.fast_reach import fast_reach
+    box through its prefix (a backup: its held tail from step 2 on). With `settle(rows,
+    verified (R,), failed (R,)) -> (R,) bool` (e.g. approval_settled), asked after every
+    step, the running rows it marks stop (fast_reach's settle hook): their Check is
+    unverified with a reason starting with fast_reach.NOT_NEEDED; every other row's Check is
+    the same as without it."""
+    from shield.runtime.fast_reach import NOT_NEEDED, fast_reach
 
     if starts is None:
         starts = [RowStart(np.asarray(lo, float), np.asarray(hi, float))] * len(rows)
@@ -193,6 +201,8 @@ def verify_group(
                                    command_hi=np.repeat(st.command_hi, pieces, axis=0),
                                    active=None if st.active is None
                                    else np.repeat(st.active, pieces)) for st in stages]  # fmt: skip
+    if settle is not None:
+        extra["settle"] = _piece_settle(settle, rows, usable, pieces)
     try:
         result = fast_reach(
             shield.dynamics,
@@ -223,6 +233,10 @@ def verify_group(
         else:
             row_noise = np.asarray(row.fallback.observation_noise) * (1.0 + NOISE_SLACK)
         done = result.steps_done[part]
+        moot = [r for r in result.reasons[part] if r.startswith(NOT_NEEDED)]
+        if moot:  # stopped by `settle`: the decision does not depend on this row
+            checks[k] = Check(False, moot[0], NO_BOXES, NO_BOXES)
+            continue
         if stages_of is not None and np.any(done == 0):  # a piece's prefix failed
             failing = [r for r in result.reasons[part] if r]
             checks[k] = Check(False, failing[0] if failing else "prefix not proven", NO_BOXES,
@@ -258,6 +272,42 @@ def verify_group(
     return checks
 
 
+def _piece_settle(settle: Settle, rows: list[Row], usable: list[int], pieces: int):
+    """fast_reach's settle hook over the batch's pieces (usable rows x pieces, row-major)
+    from `settle` over the group's rows: a row is verified when all its pieces are proven
+    over their whole horizon (then its Check is verified: proven = target + its lead and
+    tail steps >= row.steps), failed when one stopped otherwise (or it is not in the batch:
+    no start box). So `settle` sees a subset of the rows whose Checks will be verified."""
+
+    def hook(verified: np.ndarray, running: np.ndarray) -> np.ndarray:
+        row_verified = np.zeros(len(rows), dtype=bool)
+        row_failed = np.ones(len(rows), dtype=bool)
+        stopped = (~verified & ~running).reshape(-1, pieces).any(axis=1)
+        row_failed[usable] = stopped
+        row_verified[usable] = verified.reshape(-1, pieces).all(axis=1)
+        stop = np.asarray(settle(rows, row_verified, row_failed), dtype=bool)
+        return np.repeat(stop[usable], pieces)
+
+    return hook
+
+
+def approval_settled(require_held_plan: bool, engaged: bool) -> Settle:
+    """The settle rule of Shield._decide_batched (decision.py): once the proposal is sure to
+    be approved, the fallbacks' own rows ("own": only a veto reads them) are not needed.
+    Approved: some continuation is verified (a backup plan, or the policy), a held one
+    when require_held_plan, and, while a fallback is engaged, the policy itself."""
+
+    def settle(rows: list[Row], verified: np.ndarray, failed: np.ndarray) -> np.ndarray:
+        proven = [r for r, v in zip(rows, verified, strict=True) if v]
+        policy = any(r.role == "policy" for r in proven)
+        backup = any(r.role == "backup" and (r.later is not None or not require_held_plan)
+                     for r in proven)  # fmt: skip
+        approved = (backup or (policy and not require_held_plan)) and (policy or not engaged)
+        return np.array([approved and r.role == "own" for r in rows], dtype=bool)
+
+    return settle
+
+
 def _stage_hull(boxes: np.ndarray, stages: list[int], reduce) -> np.ndarray:
     """(n,) hull bound of some prefix stages' boxes (pieces, S, n) (NaN: a stage that did not
     apply, skipped)."""
@@ -272,11 +322,12 @@ def verify_rows(
     mean=None,
     start_of: Callable[[Row], RowStart] | None = None,
     stages_of: Callable | None = None,
+    settle: Settle | None = None,
 ) -> list[tuple[Row, Check]]:
     """Every candidate row of the decision (candidate_rows) with its check; with
     `start_of` (scheduled actuation) each row from its own start box, with `stages_of`
     (scheduled, correlated starts) each from the box through its prefix; held backups only
-    in both."""
+    in both. settle: see verify_group (rows still needed are checked as without it)."""
     mean = 0.5 * (np.asarray(lo) + np.asarray(hi)) if mean is None else np.asarray(mean)
     proposal = None if proposal is None else np.asarray(proposal, dtype=float)
     scheduled = start_of is not None or stages_of is not None
@@ -285,7 +336,7 @@ def verify_rows(
     for network, noise, feedback, group in row_groups(shield, rows):
         starts = None if start_of is None else [start_of(r) for r in group]
         checks = verify_group(shield, network, noise, feedback, group, lo, hi, starts,
-                              stages_of)  # fmt: skip
+                              stages_of, settle)  # fmt: skip
         checked += list(zip(group, checks, strict=True))
     return checked
 

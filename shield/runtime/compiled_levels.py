@@ -39,18 +39,52 @@ Fewer numpy calls (decision latency, issue 7), with the same bounds up to roundi
 - the wide passes run over whole contiguous rows (centre column included, then the centre
   overwritten; abs_tail_total): the same operations on every generator, so the same
   numbers, ~2x faster than over the strided generator columns (the jets -15-20 %).
+
+Compiled kernels (decision latency, issue 7): when numba is installed (a dependency) and
+ROVSHIELD_NUMPY_LEVELS is not "1", Level.evaluate and Combination.apply run as one numba call
+each (level_kernels.py: the same elementwise expressions, the combinations over their
+non-zero terms, every sum in index order, covered by the same inflate_nonneg counts as
+BLAS's order is); evaluate_numpy / apply_numpy are the numpy path (the reference of
+tests/test_runtime_lat3_kernels.py). The linearised kinds' numpy functions are in
+linearised_kinds.py.
 """
 
 from __future__ import annotations
 
 from functools import cache
+from typing import Any
 
 import numpy as np
 
 from shield.reach import rounding
-from shield.reach.affine_form import _clip, _libm_error
+from shield.runtime.linearised_kinds import LINEARISED
 
 KINDS = ("mul", "trig", "ss", "abs", "sign")
+
+
+def _load_kernels():
+    """level_kernels (numba) unless ROVSHIELD_NUMPY_LEVELS=1 or numba is missing: then the
+    numpy path (the same bounds, a few dozen numpy calls per level)."""
+    import os
+
+    if os.environ.get("ROVSHIELD_NUMPY_LEVELS") == "1":
+        return None
+    try:
+        from shield.runtime import level_kernels
+    except ImportError:  # numba not installed: numpy path
+        return None
+    return level_kernels
+
+
+_KERNELS: Any = False  # False: not looked up yet (numba is imported on first use)
+
+
+def kernels():
+    """The kernel module in use (None: the numpy path), loaded on first call."""
+    global _KERNELS
+    if _KERNELS is False:
+        _KERNELS = _load_kernels()
+    return _KERNELS
 
 
 @cache
@@ -103,6 +137,7 @@ class Combination:
         self.abs_const = np.abs(self.const)
         self.has_const = bool(np.any(self.const != 0) or np.any(self.const_err != 0))
         self._matrices: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._kernel_args: dict[int, tuple] = {}
 
     def _remainder_matrix(self, width1: int) -> tuple[np.ndarray, np.ndarray]:
         """(M (rows, 2 used), const (rows, 1)) such that M @ RM[used] (r and mag interleaved,
@@ -124,7 +159,38 @@ class Combination:
         return cached
 
     def apply(self, G: np.ndarray, RM: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(forms (K, B, W + 1), remainders (K, B)) of the rows from the nodes' G and RM."""
+        """(forms (K, B, W + 1), remainders (K, B)) of the rows from the nodes' G and RM
+        (the compiled kernel when available: level_kernels.py, the same bounds)."""
+        if kernels() is not None:
+            return self.apply_kernel(G, RM)
+        return self.apply_numpy(G, RM)
+
+    def apply_kernel(self, G: np.ndarray, RM: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """apply() by level_kernels.combination_kernel (one compiled call over the non-zero
+        terms of the same matrices)."""
+        width1 = G.shape[-1]
+        args = self._kernel_args.get(width1)
+        if args is None:
+            matrix, const = self._remainder_matrix(width1)
+            rows = self.coeff.shape[0]
+            terms = (self.coeff != 0) | (self.error != 0)
+            row_of, col_of = np.nonzero(terms)  # row-major: CSR order
+            indptr = np.zeros(rows + 1, dtype=np.int64)
+            indptr[1:] = np.cumsum(terms.sum(axis=1))
+            args = self._kernel_args[width1] = (
+                indptr, self.used[col_of].astype(np.int64),
+                np.ascontiguousarray(self.coeff[row_of, col_of]),
+                np.ascontiguousarray(matrix[row_of, 2 * col_of]),
+                np.ascontiguousarray(matrix[row_of, 2 * col_of + 1]),
+                np.ascontiguousarray(self.const[:, 0]), self.has_const,
+                np.ascontiguousarray(np.broadcast_to(const, (rows, 1))[:, 0]),
+                rounding._inflation_factor(2 * self.terms + 4),
+                float(6 * self.terms + 4 + 1) * rounding.ETA,
+            )  # fmt: skip
+        return kernels().combination_kernel(G, RM, *args)
+
+    def apply_numpy(self, G: np.ndarray, RM: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """apply() in numpy (the reference the kernel is tested against)."""
         _, batch, width1 = G.shape
         used = self.take
         n_used, rows = self.used.size, self.coeff.shape[0]
@@ -175,11 +241,12 @@ class Level:
         self.n_sign = counts.get("sign", 0)
         self.is_mul = (np.arange(self.k) < self.n_mul)[:, None]
         self._factors: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._kernel_args: dict[int, tuple] = {}
         # the linearised kinds (contiguous, after the products): (function, slice of the
         # level, slice of the linearised block)
         self.linearised = slice(self.n_mul, self.slices["abs"].stop)
         self._kinds = [
-            (_LINEARISED[kind], part, slice(part.start - self.n_mul, part.stop - self.n_mul))
+            (LINEARISED[kind], part, slice(part.start - self.n_mul, part.stop - self.n_mul))
             for kind in ("trig", "ss", "abs")
             if (part := self.slices[kind]).stop > part.start
         ]
@@ -196,12 +263,47 @@ class Level:
         return self._factors[width1]
 
     def evaluate(self, G: np.ndarray, RM: np.ndarray) -> None:
+        """Compute this level's nodes into G[start:stop] and RM[start:stop] (in place): the
+        compiled kernels when available (level_kernels.py: the same expressions, sums in
+        another order, covered by the same inflation), else evaluate_numpy."""
+        compiled = kernels()
+        if compiled is None:
+            self.evaluate_numpy(G, RM)
+            return
+        A, a_r = self.combination.apply_kernel(G, RM)
+        width1 = A.shape[-1]
+        cached = self._kernel_args.get(width1)
+        if cached is None:
+            factor, underflow = self._error_factors(width1)
+            width = width1 - 1
+            eta = rounding.ETA
+            scalars = np.array([
+                rounding._inflation_factor(width + 1), float(width + 3) * eta,
+                rounding._inflation_factor(10), 12.0 * eta,
+                rounding._inflation_factor(width + 2), float(width + 4) * eta,
+                float(width + 11) * eta,
+                rounding._inflation_factor(3), 5.0 * eta,
+                rounding._LIBM_REL, rounding._LIBM_ABS,
+                *_single_factor(2),
+            ])  # fmt: skip
+            counts = np.array([self.n_mul] + [self.slices[kind].stop - self.slices[kind].start
+                                              for kind in KINDS[1:]], dtype=np.int64)  # fmt: skip
+            cached = self._kernel_args[width1] = (
+                counts, np.ascontiguousarray(self.is_cos[:, 0]),
+                np.ascontiguousarray(factor[:, 0]), np.ascontiguousarray(underflow[:, 0]),
+                scalars,
+            )  # fmt: skip
+        counts, is_cos, node_factor, node_underflow, scalars = cached
+        compiled.level_kernel(G, RM, A, a_r, self.start, counts, is_cos, node_factor,
+                              node_underflow, scalars)  # fmt: skip
+
+    def evaluate_numpy(self, G: np.ndarray, RM: np.ndarray) -> None:
         """Compute this level's nodes into G[start:stop] and RM[start:stop] (in place).
 
         Every remainder is ONE non-negative expression of upper bounds (the kind's extra,
         then its coefficient error), inflated once with rounding.inflate_nonneg for its own
         rounding: at most 10 roundings along any path, at most 10 products."""
-        A, a_r = self.combination.apply(G, RM)
+        A, a_r = self.combination.apply_numpy(G, RM)
         width = A.shape[-1] - 1
         m = A[:, :, 0]
         # radius of each argument: sum |g| + r (W + 1 roundings)
@@ -284,49 +386,3 @@ class Level:
         # fl(fl(cr gL) + fl(cl gR)), so sum |g| <= (1 + U)^2 (|cr| rho_l + |cl| rho_r) +
         # W ETA, and total + r has at most 5 roundings on any path (7 with that factor)
         rm[:, 1] = rounding.inflate_nonneg(total + r, 10, width + 10)
-
-
-def _trig(level: Level, m: np.ndarray, rho: np.ndarray):
-    """sin or cos (level.is_cos) linearised: |f''| <= 1, so |R| <= rho^2 / 2 (and <= 2;
-    min keeps the relative rounding bound of the enclosing expression)."""
-    both = np.empty((2,) + m.shape)
-    s, c = np.sin(m, out=both[0]), np.cos(m, out=both[1])
-    errors = _libm_error(both)
-    is_cos = level.is_cos
-    value = np.where(is_cos, c, s)
-    slope = np.where(is_cos, -s, c)
-    value_err = np.where(is_cos, errors[1], errors[0])
-    slope_err = np.where(is_cos, errors[0], errors[1])
-    rest = np.minimum(0.5 * (rho * rho), 2.0)
-    return value, slope, value_err, slope_err, rest
-
-
-def _signed_square(level: Level, m: np.ndarray, rho: np.ndarray):
-    """x|x| (affine_form.signed_square): slope 2|m|, R in [0, rho^2] or |R| <= rho^2."""
-    rho2 = rounding.mul_up(rho, rho)
-    same_sign = np.abs(m) >= rho
-    half = rounding.mul_up(0.5, rho2)  # enters the centre: an upper bound of rho^2 / 2
-    value = m * np.abs(m) + np.where(same_sign, np.sign(m) * half, 0.0)
-    value_err = rounding.single_op_error(np.abs(m * m) + half, 2)
-    rest = np.where(same_sign, half, rho2)
-    return value, 2.0 * np.abs(m), value_err, 0.0, rest
-
-
-def _absolute(level: Level, m: np.ndarray, rho: np.ndarray):
-    """|x| (affine_form.absolute): +-x without a sign change, else the min-range form."""
-    lo, hi = rounding.add_down(m, -rho), rounding.add_up(m, rho)
-    positive, negative = lo >= 0.0, hi <= 0.0
-    straddles = ~(positive | negative)
-    safe_rho = np.where(straddles, rho, 1.0)
-    alpha = np.where(straddles, _clip(m / safe_rho, -1.0, 1.0), np.where(positive, 1.0, -1.0))
-    # |x| - alpha x is convex on [lo, hi], 0 at x = 0, largest at an end point: top (where
-    # it straddles: -lo, hi, 1 +- alpha >= 0), halved; half enters the centre
-    top = np.where(straddles, np.maximum(-lo * (1.0 + alpha), hi * (1.0 - alpha)), 0.0)
-    half = rounding.inflate_nonneg(0.5 * top, 3)
-    scaled = alpha * m
-    value = scaled + half
-    value_err = rounding.single_op_error(np.abs(scaled) + half, 2)
-    return value, alpha, value_err, 0.0, np.where(straddles, half, 0.0)
-
-
-_LINEARISED = {"trig": _trig, "ss": _signed_square, "abs": _absolute}

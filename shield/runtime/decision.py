@@ -342,12 +342,16 @@ class Shield(PlanBook):
         """
         proposal = np.asarray(inp.proposal.as_tuple(), dtype=float)  # type: ignore[union-attr]
         mean = np.asarray(inp.estimate.mean, dtype=float)  # type: ignore[union-attr]
-        checked = candidates.verify_rows(self, lo, hi, proposal, mean, start_of, stages_of)
+        engaged = self._engaged_left > 0
+        # once the approval below is certain, the fallbacks' own rows stop (only a veto reads
+        # them): candidates.approval_settled mirrors the rule
+        settle = candidates.approval_settled(self.settings.require_held_plan, engaged)
+        checked = candidates.verify_rows(self, lo, hi, proposal, mean, start_of, stages_of,
+                                         settle)  # fmt: skip
         policy = next((c for r, c in checked if r.role == "policy"), UNVERIFIED)
         continuations = [(r, c) for r, c in checked if r.role == "backup" and c.verified]
         if policy.verified:
             continuations.append(next((r, c) for r, c in checked if r.role == "policy"))
-        engaged = self._engaged_left > 0
         self._engaged_left = max(0, self._engaged_left - 1)
         if engaged and not policy.verified:
             # a fallback is engaged: a backup plan alone does not hand control back to the

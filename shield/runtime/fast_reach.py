@@ -17,10 +17,13 @@ or an affine state feedback. Each step of a row:
 4. remainders become generators (one per state); the least important generators (Girard's
    score) fold back into the remainders so at most `max_generators` stay.
 A row is verified when its own number of steps (row_steps, default `steps`) is proven safe or
-a goal code stops it. The controls of all rows are built stacked (fast_controls.stacked_controls)
-and handed to the step as such (no per-control forms); `warm_up` does the one-time tracing
-before a node's first decision. Everything is sound (rounding via shield.reach.rounding); the tests
-check the boxes against simulated trajectories of the real BlueROV2 loop.
+a goal code stops it; a caller's `settle` hook may stop rows whose outcome no longer matters
+to it (they end unverified, reason NOT_NEEDED). The controls of all rows are built stacked
+(fast_controls.stacked_controls) and handed to the step as such (no per-control forms); steps
+2-4 of a period are in fast_period.py; `warm_up` does the one-time tracing and kernel
+compilation before a node's first decision. Everything is sound (rounding via
+shield.reach.rounding); the tests check the boxes against simulated trajectories of the real
+BlueROV2 loop.
 """
 
 from __future__ import annotations
@@ -31,23 +34,24 @@ from typing import Any
 
 import numpy as np
 
-from shield.reach import rounding
-from shield.reach.affine_form import Affine
-from shield.runtime.compiled_levels import abs_sum_up
 from shield.runtime.fast_controls import checked_feedback, network_controls, stacked_controls
-from shield.runtime.fast_prefix import PrefixStage, checked_stages, run_prefix
-from shield.runtime.fast_step import (
-    FEEDBACK_WIDEN,
-    FIRST_WIDEN,
-    Evaluator,
-    bounds,
-    integrate_step,
+from shield.runtime.fast_period import (  # noqa: F401  (re-exported: reliability.fast_engine)
+    _NO_COMPACTION,
+    _compact_and_symbolize,
+    _from_box,
+    _period,
+    _step,
 )
+from shield.runtime.fast_prefix import PrefixStage, checked_stages, run_prefix
+from shield.runtime.fast_step import FEEDBACK_WIDEN, FIRST_WIDEN, Evaluator, bounds
 
 # names the coordinator's probe scripts use
 _Evaluator, _bounds, _network_controls = Evaluator, bounds, network_controls
 
-__all__ = ["FastReachSettings", "FastReachResult", "fast_reach", "warm_up"]
+__all__ = ["FastReachSettings", "FastReachResult", "NOT_NEEDED", "fast_reach", "warm_up"]
+
+# the reason of a row stopped by fast_reach's `settle` hook (its outcome no longer mattered)
+NOT_NEEDED = "not needed"
 
 
 @dataclass(frozen=True)
@@ -109,181 +113,19 @@ class FastReachResult:
 
 def warm_up(dynamics: Any, settings: FastReachSettings | None = None) -> None:
     """Do fast_reach's one-time work now: trace the plant's jets (fast_step.Evaluator caches
-    them per dynamics object) and import the network path. A node calls this at start so
-    that its first decision costs what the others do (tracing alone is ~10 ms)."""
+    them per dynamics object), evaluate each once (compiling or loading the compiled level
+    kernels, compiled_levels / level_kernels: measured 1.9 s to compile on a fresh cache,
+    0.4 s with numba's on-disk cache, numba's import included) and import the network path.
+    A node calls this at start so that its first decision costs what the others do."""
     settings = settings or FastReachSettings()
     evaluator = Evaluator(dynamics)
-    for kind in ("jet2", "jet3") if settings.order == 3 else ("plain", "dual"):
-        evaluator.get(kind)
+    kinds = ("jet2", "jet3") if settings.order == 3 else ("plain", "dual")
+    for kind in (*kinds, "plain"):  # plain: the scheduled prefix's switching stages
+        compiled = evaluator.get(kind)
+        n_in = compiled.n_inputs
+        compiled.evaluate((np.zeros((n_in, 1)), np.zeros((n_in, 1, 1)), np.zeros((n_in, 1))))
     import shield.reach.interval_propagation  # noqa: F401  (network_controls' imports)
     import shield.reach.nn_reach  # noqa: F401
-
-
-# ---------------------------------------------------------------------- layout helpers
-
-
-def _pad(g: np.ndarray, n_generators: int) -> np.ndarray:
-    if g.shape[-1] >= n_generators:
-        return g
-    pad = np.zeros(g.shape[:-1] + (n_generators - g.shape[-1],))
-    return np.concatenate([g, pad], axis=-1)
-
-
-def _from_box(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Boxes (B, n) as forms: mid + rad_i eps_i (one generator per state)."""
-    mid = 0.5 * (lo + hi)
-    rad = np.maximum(rounding.sub_up(hi, mid), rounding.sub_up(mid, lo))
-    n = lo.shape[1]
-    g = np.zeros(lo.shape + (n,))
-    g[:, np.arange(n), np.arange(n)] = rad
-    return mid, g, np.zeros_like(mid)
-
-
-Stacked = tuple[np.ndarray, np.ndarray, np.ndarray]  # controls c (m, B), g (m, B, W), r (m, B)
-
-_NO_COMPACTION = 1 << 30  # keep every generator (only append the remainders)
-
-
-def _compact_and_symbolize(c, g, r, keep: int):
-    """Keep the `keep` best generators per row (Girard score), fold the rest into r, then
-    turn every remainder into its own new generator."""
-    batch, n, total = g.shape
-    if total > keep:
-        magnitude = np.abs(g)
-        score = magnitude.sum(axis=1) - magnitude.max(axis=1)  # (B, G)
-        order = np.argsort(-score, axis=1, kind="stable")
-        sorted_g = g[
-            np.arange(batch)[:, None, None], np.arange(n)[None, :, None], order[:, None, :]
-        ]
-        r = rounding.add_up(r, abs_sum_up(sorted_g[..., keep:]))
-        g = sorted_g[..., :keep]
-    new = np.zeros((batch, n, n))
-    new[:, np.arange(n), np.arange(n)] = r
-    return c, np.concatenate([g, new], axis=2), np.zeros_like(r)
-
-
-def _rows_of(forms: list[Affine], rows: np.ndarray) -> list[Affine]:
-    if rows.size == forms[0].c.shape[0] and np.array_equal(rows, np.arange(rows.size)):
-        return forms  # every row, in order (forms are immutable: no copy)
-    return [Affine(f.c[rows], f.g[rows], f.r[rows]) for f in forms]
-
-
-# ---------------------------------------------------------------------- one step
-
-
-def _step(ev: Evaluator, c, g, r, u: list[Affine], h: float, tries: int, trend=None, order=3,
-          keep=10, widen=FIRST_WIDEN):  # fmt: skip
-    """One integration step of length h on (B, n) / (B, n, W) / (B, n) states: (end c, g,
-    r), whole-step box (lo, hi) (B, n), ok (B,), trend."""
-    n_gen = max([g.shape[-1]] + [f.g.shape[-1] for f in u])
-    x = (c.T, _pad(g, n_gen).transpose(1, 0, 2), r.T)
-    u_g = np.zeros((len(u), c.shape[0], n_gen))  # each control's generators, zero-padded
-    for j, f in enumerate(u):
-        if f.g.shape[-1]:
-            u_g[j, :, : f.g.shape[-1]] = f.g
-    uf = (np.stack([f.c for f in u]), u_g, np.stack([f.r for f in u]))
-    end, box_lo, box_hi, ok, trend = integrate_step(ev, x, uf, h, tries, trend, order, keep, widen)
-    end_state = (end[0].T.copy(), end[1].transpose(1, 0, 2).copy(), end[2].T.copy())
-    return end_state, box_lo.T, box_hi.T, ok, trend
-
-
-def _stacked_step(ev: Evaluator, state, u: Stacked, h: float, settings, trend, widen):
-    """_step on controls already stacked (m, B) / (m, B, W) / (m, B) sharing the state's
-    first W generators; the end state stays in transposed views (no copies)."""
-    c, g, r = state
-    width = max(g.shape[-1], u[1].shape[-1])  # later substeps: the state has more columns
-    x = (c.T, _pad(g, width).transpose(1, 0, 2), r.T)
-    u = (u[0], _pad(u[1], width), u[2])
-    tries, order, keep = settings.validation_tries, settings.order, settings.remainder_generators
-    end, box_lo, box_hi, ok, trend = integrate_step(ev, x, u, h, tries, trend, order, keep, widen)
-    end_state = (end[0].T, end[1].transpose(1, 0, 2), end[2].T)
-    return end_state, box_lo.T, box_hi.T, ok, trend
-
-
-def _unstacked(u: Stacked) -> list[Affine]:
-    return [Affine(u[0][j], u[1][j], u[2][j]) for j in range(u[0].shape[0])]
-
-
-def _step_or_halve(ev: Evaluator, state, u: list[Affine], h: float, settings, trend, halvings,
-                   widen=FIRST_WIDEN):  # fmt: skip
-    """One step of length h (remainders appended as generators); rows whose enclosure was
-    not validated are redone (from the same start) as two steps of h / 2, up to `halvings`
-    times (h / 2^j stays exact).
-    Returns (c, g, r), the box over the step, ok (B,), trend."""
-    c, g, r = state
-    if isinstance(u, tuple):  # stacked controls (fast_reach's own layout)
-        end, box_lo, box_hi, ok, trend = _stacked_step(ev, state, u, h, settings, trend, widen)
-        if halvings and not np.all(ok):
-            u = _unstacked(u)
-    else:
-        end, box_lo, box_hi, ok, trend = _step(
-            ev,
-            c,
-            g,
-            r,
-            u,
-            h,
-            settings.validation_tries,
-            trend,
-            settings.order,
-            settings.remainder_generators,
-            widen,
-        )
-    # no compaction inside a period: the controls' generators are the state's columns at the
-    # period start, and compacting reorders columns; remainders become appended columns
-    end = _compact_and_symbolize(*end, _NO_COMPACTION)
-    if halvings == 0 or np.all(ok):
-        return end, box_lo, box_hi, ok, trend
-    redo = np.nonzero(~ok)[0]
-    part = (c[redo], g[redo], r[redo])
-    part_u = _rows_of(u, redo)
-    part_trend = (trend[0][:, redo], trend[1][:, redo])
-    part_lo = np.full((redo.size, c.shape[1]), np.inf)
-    part_hi = np.full((redo.size, c.shape[1]), -np.inf)
-    part_ok = np.ones(redo.size, dtype=bool)
-    for _ in range(2):
-        part, lo, hi, sub_ok, part_trend = _step_or_halve(
-            ev,
-            part,
-            part_u,
-            0.5 * h,
-            settings,
-            part_trend,
-            halvings - 1,
-            widen if np.ndim(widen) == 0 else widen[redo],
-        )
-        part_lo, part_hi = np.minimum(part_lo, lo), np.maximum(part_hi, hi)
-        part_ok &= sub_ok
-    width = max(end[1].shape[-1], part[1].shape[-1])
-    end_g = _pad(end[1], width)
-    end_g[redo] = _pad(part[1], width)
-    end_c, end_r = end[0].copy(), end[2].copy()
-    end_c[redo], end_r[redo] = part[0], part[2]
-    box_lo, box_hi, ok = box_lo.copy(), box_hi.copy(), ok.copy()
-    box_lo[redo], box_hi[redo], ok[redo] = part_lo, part_hi, part_ok
-    trend = (trend[0].copy(), trend[1].copy())
-    trend[0][:, redo], trend[1][:, redo] = part_trend
-    return (end_c, end_g, end_r), box_lo, box_hi, ok, trend
-
-
-def _period(ev: Evaluator, state, controls: list[Affine], h: float, settings, trend, widen):
-    """One control period (settings.substeps steps of length h) of the live rows, then the
-    compaction to max_generators: (state, box lo, box hi (B, n), ok (B,), trend)."""
-    if settings.substeps == 1:
-        state, step_lo, step_hi, ok_all, trend = _step_or_halve(
-            ev, state, controls, h, settings, trend, settings.max_halvings, widen
-        )
-    else:
-        batch, n = state[0].shape
-        step_lo, step_hi = np.full((batch, n), np.inf), np.full((batch, n), -np.inf)
-        ok_all = np.ones(batch, dtype=bool)
-        for _ in range(settings.substeps):
-            state, b_lo, b_hi, ok, trend = _step_or_halve(
-                ev, state, controls, h, settings, trend, settings.max_halvings, widen
-            )
-            step_lo, step_hi = np.minimum(step_lo, b_lo), np.maximum(step_hi, b_hi)
-            ok_all &= ok
-    return _compact_and_symbolize(*state, settings.max_generators), step_lo, step_hi, ok_all, trend
 
 
 # ---------------------------------------------------------------------- the controls
@@ -317,6 +159,7 @@ def fast_reach(
     feedback: tuple[np.ndarray, np.ndarray] | None = None,
     row_steps: np.ndarray | None = None,
     prefix: Sequence[PrefixStage] | None = None,
+    settle: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
 ) -> FastReachResult:
     """Verify rows of initial boxes lo, hi (B, n).
 
@@ -333,6 +176,12 @@ def fast_reach(
     or switch windows, on the affine forms) before step 1; a row whose prefix is not
     validated or not clear of the cage (safe_codes > 0 on a stage's box) stops unverified
     with steps_done 0. Without it the batch is computed exactly as before.
+    settle(verified (B,), running (B,)) -> (B,) bool, called after every step that leaves
+    rows running, with verified = proven over the row's whole horizon (a row stopped early by
+    a goal code counts as not verified here: it is neither, like a row stopped unverified):
+    the running rows it marks stop at once, unverified, with a reason starting with
+    NOT_NEEDED (the caller's decision no longer depends on them; their boxes so far stay
+    sound). Every other row is computed exactly as without it.
     """
     settings = settings or FastReachSettings()
     lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
@@ -405,6 +254,14 @@ def fast_reach(
             goal[rows[checkable & (codes < 0)]] = True
             verified[rows[finished]] = True
             keep = proven & ~finished
+            if settle is not None and keep.any():
+                running = np.zeros(batch, dtype=bool)
+                running[rows[keep]] = True
+                full = verified & ~goal  # proven over the whole horizon
+                moot = keep & np.asarray(settle(full, running), dtype=bool)[rows]
+                for i in np.flatnonzero(moot):
+                    reasons[rows[i]] = f"{NOT_NEEDED} after step {step}"
+                keep &= ~moot
             if not keep.any():
                 break
             if not keep.all():  # drop the stopped rows: they cost work and prove nothing more
