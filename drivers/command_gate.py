@@ -63,15 +63,25 @@ class ScheduleSettings:
 
     late_tolerance_s: a command arriving at most this long after its apply_at still acts (at
     once); later it is rejected as late. max_ahead_s: apply_at further ahead than this from
-    its arrival is bad input.
+    its arrival is bad input. proof_jitter_s: the shield's switch_jitter_s (configs/
+    shield.toml), how late a switch its proof covers: a send that wakes up later than this
+    is outside the proof (counted; the node's health warns).
     """
 
     late_tolerance_s: float = 0.003
     max_ahead_s: float = 0.5
+    proof_jitter_s: float = 0.01
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.late_tolerance_s) and 0.0 <= self.late_tolerance_s <= 0.05):
             raise ValueError(f"late_tolerance_s = {self.late_tolerance_s} is outside [0, 0.05]")
+        if not (math.isfinite(self.proof_jitter_s) and 0.0 <= self.proof_jitter_s <= 0.05):
+            raise ValueError(f"proof_jitter_s = {self.proof_jitter_s} is outside [0, 0.05]")
+        if self.late_tolerance_s > self.proof_jitter_s:
+            raise ValueError(
+                f"late_tolerance_s = {self.late_tolerance_s} exceeds proof_jitter_s = "
+                f"{self.proof_jitter_s}: a late command taken would act outside the proof"
+            )
         if not (math.isfinite(self.max_ahead_s) and 0.0 < self.max_ahead_s <= 5.0):
             raise ValueError(f"max_ahead_s = {self.max_ahead_s} is outside (0, 5]")
 
@@ -85,7 +95,7 @@ def load_schedule_settings(path: str | Path | None = None) -> ScheduleSettings:
     table = cfg._data.get("schedule", {})  # absent: the defaults
     if not isinstance(table, dict):
         raise cfg.error("schedule", "must be a table")
-    unknown = sorted(set(table) - {"late_tolerance_s", "max_ahead_s"})
+    unknown = sorted(set(table) - {"late_tolerance_s", "max_ahead_s", "proof_jitter_s"})
     if unknown:
         raise cfg.error(f"schedule.{unknown[0]}", "unknown key")
     defaults = ScheduleSettings()
@@ -94,7 +104,12 @@ def load_schedule_settings(path: str | Path | None = None) -> ScheduleSettings:
         tolerance = cfg.number("schedule.late_tolerance_s", lo=0.0, hi=0.05)
     if "max_ahead_s" in table:
         ahead = cfg.number("schedule.max_ahead_s", lo=0.0, hi=5.0, lo_open=True)
-    return ScheduleSettings(late_tolerance_s=tolerance, max_ahead_s=ahead)
+    jitter = defaults.proof_jitter_s
+    if "proof_jitter_s" in table:
+        jitter = cfg.number("schedule.proof_jitter_s", lo=0.0, hi=0.05)
+    if tolerance > jitter:
+        raise cfg.error("schedule.late_tolerance_s", f"must be <= proof_jitter_s ({jitter})")
+    return ScheduleSettings(late_tolerance_s=tolerance, max_ahead_s=ahead, proof_jitter_s=jitter)
 
 
 @dataclass(frozen=True)

@@ -12,9 +12,10 @@ timer thread sends a MANUAL_CONTROL at exactly the instant the next one is due, 
 next periodic tick (up to 1 / control_rate_hz later), so the switch reaches the vehicle
 within the timer's wake-up jitter plus the link of apply_at; stats() reports the largest
 wake-up lateness seen (`schedule_max_late_s`; `schedule_late_sends` counts wake-ups later
-than the late tolerance), which the shield's switch_jitter_s must cover together with the
-link and the autopilot's input loop (a periodic tick after apply_at sends it too, whichever
-comes first).
+than the late tolerance, `schedule_unproven_sends` those later than [schedule]
+proof_jitter_s), which the shield's switch_jitter_s must cover together with the link and
+the autopilot's input loop (a periodic tick after apply_at sends it too, whichever comes
+first).
 """
 
 from __future__ import annotations
@@ -67,6 +68,7 @@ class DriverCore:
             "scheduled_sends": 0,
             "schedule_max_late_s": 0.0,
             "schedule_late_sends": 0,
+            "schedule_unproven_sends": 0,
         }
         self._timer_lock = threading.Lock()
         self._timer: threading.Timer | None = None
@@ -165,8 +167,10 @@ class DriverCore:
                     late = max(0.0, now - due)
                     if late > self._counters["schedule_max_late_s"]:
                         self._counters["schedule_max_late_s"] = late
-                    if late > self.gate.schedule.late_tolerance_s:  # outside what was assumed
+                    if late > self.gate.schedule.late_tolerance_s:
                         self._counters["schedule_late_sends"] += 1
+                    if late > self.gate.schedule.proof_jitter_s:  # outside the shield's proof
+                        self._counters["schedule_unproven_sends"] += 1
         with self._timer_lock:
             if self._timer_due == due:
                 self._timer, self._timer_due = None, None

@@ -42,7 +42,7 @@ _LOG = logging.getLogger("rovshield.driver.node")
 # 25 Hz: the gyro and DVL samples perception fuses at most 40 ms old at a camera frame
 # (at 10 Hz the yaw-rate interval near the cage was 2-3x wider)
 _DEFAULT_TELEMETRY_HZ = 25.0
-# Health says "warn" this long after a scheduled send woke up later than the late tolerance.
+# Health says "warn" this long after a scheduled send woke up later than the proof covers.
 _LATE_WARN_S = 5.0
 
 
@@ -162,7 +162,7 @@ def main(config: NodeConfig) -> int:
         start_pending = bool(mode) or arm_on_start
         mode_request = None
         next_start_try = 0.0
-        late_seen, late_warn_until = 0, 0.0
+        unproven_seen, unproven_warn_until = 0, 0.0
         while node.sleep(period):
             node.tick()
             if start_pending and driver.link_up and time.monotonic() >= next_start_try:
@@ -183,20 +183,20 @@ def main(config: NodeConfig) -> int:
             telemetry.put(telemetry_message(snapshot, stats, now, telemetry.next_seq()))
             for name in ("manual_control_sent", "manual_control_neutral", "link_losses",
                          "scheduled_sends", "schedule_max_late_s",
-                         "schedule_late_sends"):  # fmt: skip
+                         "schedule_late_sends", "schedule_unproven_sends"):  # fmt: skip
                 node.metrics[name] = float(stats.get(name, 0) or 0)
-            late_sends = int(stats.get("schedule_late_sends", 0) or 0)
-            if late_sends > late_seen:
-                late_seen, late_warn_until = late_sends, now + _LATE_WARN_S
+            unproven = int(stats.get("schedule_unproven_sends", 0) or 0)
+            if unproven > unproven_seen:
+                unproven_seen, unproven_warn_until = unproven, now + _LATE_WARN_S
                 _LOG.warning(
-                    "%d scheduled sends so far later than the late tolerance (max %.1f ms): "
-                    "the shield's proof assumes each switch within its switch_jitter_s",
-                    late_sends, 1e3 * float(stats.get("schedule_max_late_s", 0.0)),
+                    "%d scheduled sends so far woke up later than the shield's proof covers "
+                    "([schedule] proof_jitter_s; max %.1f ms late)",
+                    unproven, 1e3 * float(stats.get("schedule_max_late_s", 0.0)),
                 )  # fmt: skip
             if not stats.get("link_up"):
                 node.set_status("warn", f"no vehicle link on {settings.connection}")
-            elif now < late_warn_until:
-                node.set_status("warn", f"{late_sends} scheduled sends late (timer wake-up)")
+            elif now < unproven_warn_until:
+                node.set_status("warn", f"{unproven} scheduled sends later than the proof covers")
             else:
                 node.set_status("ok", str(stats.get("last_neutral_reason") or ""))
     return 0

@@ -211,3 +211,21 @@ def test_command_apply_at_round_trips_defaults_to_at_once_and_refuses_non_finite
     schema = json_schema(Command)["properties"]["apply_at"]
     assert {"type": "null"} in schema["anyOf"]
     assert "apply_at" not in json_schema(Command)["required"]
+
+
+def test_the_driver_s_proof_jitter_is_the_shield_s_and_covers_the_late_tolerance(tmp_path) -> None:
+    import pytest
+
+    from bus.config import ConfigError
+    from drivers.command_gate import ScheduleSettings, load_schedule_settings
+    from shield.runtime.settings import load_shield_settings
+
+    shipped = load_schedule_settings()
+    assert shipped.proof_jitter_s == load_shield_settings().switch_jitter_s
+    assert shipped.late_tolerance_s <= shipped.proof_jitter_s
+    with pytest.raises(ValueError, match="exceeds proof_jitter_s"):
+        ScheduleSettings(late_tolerance_s=0.02, proof_jitter_s=0.01)
+    bad = tmp_path / "driver.toml"
+    bad.write_text("[schedule]\nlate_tolerance_s = 0.02\nproof_jitter_s = 0.01\n")
+    with pytest.raises((ConfigError, ValueError), match="schedule.late_tolerance_s"):
+        load_schedule_settings(bad)
