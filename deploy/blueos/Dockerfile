@@ -19,8 +19,11 @@ COPY drivers drivers
 COPY sim_stub sim_stub
 COPY configs configs
 # The CPU wheel of torch first (aarch64 wheels exist for every dependency), then the rest.
+# Then the shield's numba kernels are compiled once into their cache (else the first start
+# pays ~2 s), from / so that it is the installed copy that is compiled, not ./shield.
 RUN pip install --no-cache-dir "torch==2.13.0" --index-url https://download.pytorch.org/whl/cpu \
- && pip install --no-cache-dir .
+ && pip install --no-cache-dir . \
+ && cd / && python -m shield.runtime.level_kernels
 
 # Demo credentials ship in configs/bus.toml: mount your own bus.toml over it on a real vehicle.
 ENV PYTHONUNBUFFERED=1
