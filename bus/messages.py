@@ -251,7 +251,10 @@ class Telemetry:
     vehicle knows it (the stub and HIL set-ups do; a real ROV without positioning does not);
     sent: the last command written as MANUAL_CONTROL (normalised back to [-1, 1]);
     command_age_s: age of the approved command it came from (the dead-man sends neutral when
-    that exceeds its limit); heartbeat_age_s: seconds since the autopilot's last HEARTBEAT.
+    that exceeds its limit); heartbeat_age_s: seconds since the autopilot's last HEARTBEAT;
+    holding: the driver has asked the autopilot for a hold mode (its dead-man) and not yet had
+    the way back acknowledged: pilot input does not act as the shield's model assumes (set
+    before the request goes out, cleared after the return is acknowledged).
     Rate sensors (optional, None when not reported): yaw_rate_rad_s = ATTITUDE.yawspeed
     [rad/s] (the gyro) and attitude_age_s its age [s] at `stamp`; velocity_ned =
     LOCAL_POSITION_NED (vx, vy, vz) [m/s] (a DVL through ArduSub; a vehicle without one
@@ -273,6 +276,7 @@ class Telemetry:
     command_age_s: float | None = None
     heartbeat_age_s: float | None = None
     deadman: bool = False
+    holding: bool = False
     yaw_rate_rad_s: float | None = None
     attitude_age_s: float | None = None
     velocity_ned: tuple[float, ...] | None = vector(3, default=None)

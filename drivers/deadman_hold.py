@@ -25,9 +25,11 @@ command ends it. Perception models the applied command as unknown while the vehi
 mode that is not pass-through (perception/node.py), so its interval does not assume MANUAL
 thrust that ArduSub's depth controller is overriding.
 
-Outside this: while commands are fresh again but the mode change back is still on its way
-(one COMMAND_LONG round trip, milliseconds), the vehicle is still in depth hold; the shield's
-proof does not cover that moment.
+The way back is covered: the driver reports `Telemetry.holding` from before it asks for a
+hold until the return is acknowledged, then forwards only commands decided after that; the
+shield verifies nothing from an estimate taken before the hold's last report plus a settle time
+(shield/runtime/vehicle_mode.py) and meanwhile sends a neutral that is not a hold trigger, which
+is what asks the driver for the mode back.
 """
 
 from __future__ import annotations
@@ -78,9 +80,12 @@ class DeadmanHold:
         return None
 
     def request_failed(self, requested: str) -> None:
-        """The vehicle refused (or never acknowledged) `requested`: try again next time."""
+        """The vehicle refused (or never acknowledged) `requested`: try again next time (a
+        failed way back: still holding, so the next update with fresh commands asks again)."""
         if requested == self.hold_mode:
             self.left_mode = None
+        else:
+            self.left_mode = requested
 
 
 @dataclass

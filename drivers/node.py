@@ -22,6 +22,7 @@ Optional [node] table of the config file:
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import threading
@@ -103,14 +104,31 @@ def _start_vehicle(driver: Any, mode: str, arm: bool) -> bool:
     return True
 
 
-def _request_mode(driver: Any, hold: DeadmanHold, name: str) -> None:
+def _request_mode(
+    driver: Any, hold: DeadmanHold, name: str, holding: threading.Event, announce_s: float
+) -> None:
     """Ask for a mode (a dead-man hold or its release), off the node's loop: set_mode waits
-    for the COMMAND_ACK."""
+    for the COMMAND_ACK.
+
+    `holding` (reported in Telemetry.holding) is set `announce_s` before a hold is asked for,
+    so that perception and the shield know of it before it acts, and cleared only once the way
+    back is acknowledged; from then on only commands decided after it are forwarded (the
+    shield verified nothing meanwhile: it waits for the hold's end, shield/runtime/
+    vehicle_mode.py)."""
+    entering = name == hold.hold_mode
     try:
+        if entering:
+            holding.set()
+            time.sleep(announce_s)
         driver.set_mode(name)
         _LOG.warning("dead-man: vehicle mode %s", name)
+        if not entering:
+            driver.gate.require_fresh_after(time.monotonic())
+            holding.clear()
     except DriverError as err:
         hold.request_failed(name)
+        if entering:  # not held (a hold that took effect all the same shows in the mode)
+            holding.clear()
         _LOG.warning("dead-man: mode %s not set: %s", name, err)
 
 
@@ -163,6 +181,7 @@ def main(config: NodeConfig) -> int:
         mode_request = None
         next_start_try = 0.0
         unproven_seen, unproven_warn_until = 0, 0.0
+        holding = threading.Event()  # Telemetry.holding (see _request_mode)
         while node.sleep(period):
             node.tick()
             if start_pending and driver.link_up and time.monotonic() >= next_start_try:
@@ -176,11 +195,14 @@ def main(config: NodeConfig) -> int:
                 wanted = hold.update(heartbeat.armed, heartbeat.mode, neutral)
                 if wanted is not None:
                     mode_request = threading.Thread(
-                        target=_request_mode, args=(driver, hold, wanted), daemon=True
+                        target=_request_mode,
+                        args=(driver, hold, wanted, holding, 2.0 * period),
+                        daemon=True,
                     )
                     mode_request.start()
             now = time.monotonic()
-            telemetry.put(telemetry_message(snapshot, stats, now, telemetry.next_seq()))
+            message = telemetry_message(snapshot, stats, now, telemetry.next_seq())
+            telemetry.put(dataclasses.replace(message, holding=holding.is_set()))
             for name in ("manual_control_sent", "manual_control_neutral", "link_losses",
                          "scheduled_sends", "schedule_max_late_s",
                          "schedule_late_sends", "schedule_unproven_sends"):  # fmt: skip

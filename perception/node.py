@@ -106,9 +106,12 @@ def model_command(
 ) -> tuple[float, float, float, float] | None:
     """The command the vehicle model may assume at `now`: the applied one, but None (unknown)
     while the autopilot reports a mode that is not pass-through (the driver's dead-man depth
-    hold: ArduSub's depth controller, not the command, sets the heave thrust then) or is
-    disarmed (no thrust whatever the command)."""
-    if telemetry is not None and (telemetry.mode not in PASS_THROUGH_MODES or not telemetry.armed):
+    hold: ArduSub's depth controller, not the command, sets the heave thrust then; the driver
+    reports `holding` before it asks for the hold), or is disarmed (no thrust whatever the
+    command)."""
+    if telemetry is not None and (
+        telemetry.holding or telemetry.mode not in PASS_THROUGH_MODES or not telemetry.armed
+    ):
         return None
     return applied.at(now)
 

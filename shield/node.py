@@ -10,8 +10,10 @@ from __future__ import annotations
 import time
 
 from bus import keys
-from bus.messages import Command, MissionEvent, ShieldDecision, StateEstimate
+from bus.config import ConfigError
+from bus.messages import Command, MissionEvent, ShieldDecision, StateEstimate, Telemetry
 from bus.node import NodeConfig, run_node
+from shield.runtime.vehicle_mode import VehicleModeGuard
 
 __all__ = ["main"]
 
@@ -28,8 +30,16 @@ def main(config: NodeConfig) -> int:
     node_table = config.settings.get("node", {}) if config.settings else {}
     # passthrough: forward fresh proposals unverified. Only for the demo's "no shield" baseline.
     passthrough = bool(node_table.get("passthrough", False))
+    try:
+        guard = VehicleModeGuard(float(node_table.get("hold_settle_s", 0.08)))
+    except (TypeError, ValueError) as err:
+        raise ConfigError(
+            f"{config.config_path or 'configs/shield.toml'}: key 'node.hold_settle_s': {err}"
+        ) from err
     shield = Shield(settings, passthrough=passthrough)
     with run_node(config) as node:
+        # The driver's telemetry: is the vehicle in a mode that obeys the commands sent?
+        telemetry = node.subscriber(keys.DRIVER_TELEMETRY, Telemetry)
         estimates = node.subscriber(keys.PERCEPTION_ESTIMATE, StateEstimate)
         proposals = node.subscriber(keys.POLICY_PROPOSAL, Command)
         commands = node.publisher(keys.SHIELD_COMMAND, Command)
@@ -44,12 +54,19 @@ def main(config: NodeConfig) -> int:
                 last_mission = mission.received
                 if mission.message.event == "start":  # plans of the last mission prove nothing
                     shield.reset()
-            estimate, proposal = estimates.latest(), proposals.latest()
+            estimate, proposal, reported = (
+                estimates.latest(),
+                proposals.latest(),
+                telemetry.latest(),
+            )
+            if reported is not None:
+                guard.observe(reported.message)
             decision = shield.decide(
                 DecisionInput(
                     estimate=estimate.message if estimate else None,
                     proposal=proposal.message if proposal else None,
                     now=time.monotonic(),
+                    vehicle_problem=guard.problem(estimate.message.stamp) if estimate else None,
                 )
             )
             commands.put(decision.sent)

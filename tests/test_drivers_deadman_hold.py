@@ -157,5 +157,62 @@ def test_perception_models_the_command_as_unknown_outside_pass_through_modes() -
     assert model_command(applied, 1.05, None) == command.as_tuple()  # no telemetry: as before
     for other in (dataclasses.replace(manual, mode="ALT_HOLD"),
                   dataclasses.replace(manual, mode="UNKNOWN"),
-                  dataclasses.replace(manual, armed=False)):  # fmt: skip
+                  dataclasses.replace(manual, armed=False),
+                  dataclasses.replace(manual, holding=True)):  # fmt: skip
         assert model_command(applied, 1.05, other) is None
+
+
+class _FakeDriver:
+    """set_mode records whether the node's holding flag was set when the request went out."""
+
+    def __init__(self, holding, fail: bool = False) -> None:
+        from drivers.command_gate import CommandGate
+
+        self.holding, self.fail, self.requests = holding, fail, []
+        self.gate = CommandGate(timeout_s=0.3)
+
+    def set_mode(self, name: str) -> None:
+        from drivers.mavlink_driver import DriverError
+
+        self.requests.append((name, self.holding.is_set()))
+        if self.fail:
+            raise DriverError(f"{name} refused")
+
+
+def test_the_hold_is_announced_before_it_is_asked_for_and_ends_only_once_acknowledged() -> None:
+    import threading
+
+    from drivers.node import _request_mode
+
+    holding = threading.Event()
+    driver, hold = _FakeDriver(holding), DeadmanHold("ALT_HOLD")
+    assert hold.update(True, "MANUAL", STALE) == "ALT_HOLD"
+    _request_mode(driver, hold, "ALT_HOLD", holding, 0.001)
+    assert driver.requests == [("ALT_HOLD", True)] and holding.is_set()
+    assert driver.gate.submit(0.5, 0.0, 0.0, 0.0, stamp=10.0, now=10.0) is None
+    assert hold.update(True, "ALT_HOLD", None) == "MANUAL"
+    _request_mode(driver, hold, "MANUAL", holding, 0.001)
+    assert driver.requests[-1] == ("MANUAL", True)  # still flagged while the request is out
+    assert not holding.is_set()
+    # commands decided before the way back was acknowledged are not forwarded
+    assert driver.gate.output(10.01).is_neutral
+
+
+def test_a_refused_hold_clears_the_flag_and_a_refused_way_back_is_asked_again() -> None:
+    import threading
+
+    from drivers.node import _request_mode
+
+    holding = threading.Event()
+    driver, hold = _FakeDriver(holding, fail=True), DeadmanHold("ALT_HOLD")
+    assert hold.update(True, "MANUAL", STALE) == "ALT_HOLD"
+    _request_mode(driver, hold, "ALT_HOLD", holding, 0.0)
+    assert not holding.is_set()  # not held: the heartbeat's mode says if it was all the same
+    assert hold.update(True, "MANUAL", STALE) == "ALT_HOLD"  # tried again
+    driver.fail = False
+    _request_mode(driver, hold, "ALT_HOLD", holding, 0.0)
+    assert hold.update(True, "ALT_HOLD", None) == "MANUAL"
+    driver.fail = True
+    _request_mode(driver, hold, "MANUAL", holding, 0.0)
+    assert holding.is_set()  # the way back failed: still holding ...
+    assert hold.update(True, "ALT_HOLD", None) == "MANUAL"  # ... and asked again

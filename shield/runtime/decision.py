@@ -64,6 +64,7 @@ from shield.runtime.candidates import Row, split_box
 from shield.runtime.plan_book import PlanBook
 from shield.runtime.plans import NO_BOXES, UNVERIFIED, Check, Plan
 from shield.runtime.settings import ShieldSettings
+from shield.runtime.vehicle_mode import RESUME_SOURCE
 
 __all__ = ["DecisionInput", "Shield", "held_command_network", "split_box"]
 
@@ -75,11 +76,14 @@ _Check = Check
 
 @dataclass(frozen=True)
 class DecisionInput:
-    """What the shield knows at `now` (monotonic seconds): the latest estimate and proposal."""
+    """What the shield knows at `now` (monotonic seconds): the latest estimate and proposal;
+    vehicle_problem: why the vehicle may not have obeyed the commands sent (a hold mode,
+    shield.runtime.vehicle_mode), or None."""
 
     estimate: StateEstimate | None
     proposal: Command | None
     now: float
+    vehicle_problem: str | None = None
 
 
 def held_command_network(command: np.ndarray, n_inputs: int = 8):
@@ -270,6 +274,16 @@ class Shield(PlanBook):
                 f"{estimate_problem}: neutral",
                 NEUTRAL,
                 "neutral_unverified",
+                _UNVERIFIED,
+            )
+        if inp.vehicle_problem is not None:  # the schedule's commands may not have acted
+            return self._finish(
+                inp,
+                started,
+                "fail_closed",
+                f"{inp.vehicle_problem}: neutral",
+                NEUTRAL,
+                RESUME_SOURCE,
                 _UNVERIFIED,
             )
         proposal_problem = self.proposal_problem(inp)

@@ -18,6 +18,7 @@ from shield.runtime import candidates
 from shield.runtime.actuation import prefix_stages, start_boxes
 from shield.runtime.candidates import Row, RowStart
 from shield.runtime.plans import UNVERIFIED, Check, Plan
+from shield.runtime.vehicle_mode import RESUME_SOURCE
 
 if TYPE_CHECKING:
     from shield.runtime.decision import DecisionInput
@@ -189,14 +190,15 @@ class PlanBook:
         """The command's apply_at (None: at once), recorded in the actuation schedule.
 
         A verified command acts from now + latency (the driver holds it until then). An
-        unverified neutral, or anything after an overrun (it may reach the driver after
+        unverified neutral (also the one sent while the vehicle leaves a hold), or anything
+        after an overrun (it may reach the driver after
         now + latency: late), is sent at once: it switches in [now, now + compute + link + d].
         """
         if not self.scheduled:
             return None
         s = self.settings
         d = s.switch_jitter_s
-        if overrun or fallback == "neutral_unverified":
+        if overrun or fallback in ("neutral_unverified", RESUME_SOURCE):
             link = max(0.0, s.actuation_latency_s - s.deadline_ms * 1e-3)
             self.schedule.record(command, now, now + compute_ms * 1e-3 + link + d, now)
             return None
