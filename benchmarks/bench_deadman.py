@@ -9,18 +9,12 @@ Every true state along them is a moment at which a node could die. From each, th
 the shield's model) is flown with the command last sent held for the driver's dead-man
 timeout and then neutral thrust for `coast_s`, as the driver does when approved commands stop
 (drivers/command_gate.py). Outcomes: the body touches the cage (collision), docks, or neither.
-Two modes of ArduSub are compared:
-
-- MANUAL (the mission mode): neutral means no thrust; the vehicle is 2 N positively
-  buoyant (configs/bluerov2.toml) and rises.
-- depth hold, idealised: the same with the net buoyancy set to 0, standing in for ALT_HOLD's
-  depth controller holding the depth at zero pilot input (the SITL stub's PD loop is not
-  modelled here: the figure is what perfect depth hold would give). The driver asks for
-  ALT_HOLD when its dead-man fires (drivers/deadman_hold.py): this is the shipped behaviour
-  when the shield (or the bus) dies. A dead policy leaves the shield sending verified
-  fallbacks; a dead perception leaves it without an estimate, so once its committed plans run
-  out it sends unverified neutral in MANUAL, and after 0.3 s of that the driver holds depth
-  too (drivers/deadman_hold.UnverifiedNeutralWatch; the third table).
+Compared: neutral in MANUAL (no thrust; the vehicle is 2 N positively buoyant,
+configs/bluerov2.toml, and rises); ALT_HOLD and POSHOLD at neutral sticks with the SITL stub's
+hold laws (sim_stub/holds.py, gains from configs/sim.toml; not ArduSub's own controllers, see
+there). The driver asks for POSHOLD when its dead-man fires (a dead shield or bus) and after
+0.1 s of the shield's unverified neutral (a dead perception), ALT_HOLD if the vehicle refuses
+POSHOLD (drivers/deadman_hold.py). A dead policy leaves the shield sending verified fallbacks.
 
 Contacts are split by where the vehicle was when the node died (the body's front along x,
 against the opening at x = 0) and report the speed at contact.
@@ -61,30 +55,44 @@ def shielded_states(missions: int, seed: int, steps: int):
     return states, commands, [r.outcome for r in results], load_vehicle(), load_cage()
 
 
-def dead_man_outcomes(states, commands, cage, hold_s: float, phases):
-    """Fly every state with its command held `hold_s` (under the first phase's parameters),
-    then neutral through `phases`, a sequence of (VehicleParams, seconds) flown one after the
-    other (e.g. MANUAL for a while, then depth hold). Returns collided, docked (M,) and the
-    speed at contact (M,)."""
+def dead_man_outcomes(states, commands, params, cage, hold_s: float, phases):
+    """Fly every state with its command held `hold_s`, then through `phases`, a sequence of
+    (mode, seconds) flown one after the other: "MANUAL" (neutral: no thrust), "ALT_HOLD" or
+    "POSHOLD" (the stub's hold laws at neutral sticks, sim_stub/holds.py, holding where the
+    vehicle was when the mode began). Returns collided, docked and the speed at contact (M,)."""
     from shield.plant.simulate import simulate
+    from sim_stub.holds import depth_hold_heave, position_hold_command
+    from sim_stub.sim_settings import load_sim_settings
 
+    gains = load_sim_settings().hold_gains
     hold_periods = int(round(hold_s / CONTROL_PERIOD_S))
     current = np.array(states, dtype=float)
     collided = np.zeros(len(states), dtype=bool)
     docked = np.zeros(len(states), dtype=bool)
     speed = np.zeros(len(states))
-    for index, (params, seconds) in enumerate(phases):
+    for index, (mode, seconds) in enumerate(phases):
         held = hold_periods if index == 0 else 0
         periods = held + int(round(seconds / CONTROL_PERIOD_S))
+        target = current[:, :4].copy()
         period = {"k": 0}
 
-        def dead_man(batch: np.ndarray, held: int = held, period: dict = period) -> np.ndarray:
+        def controller(batch, held=held, period=period, target=target, mode=mode):
             k = period["k"]
             period["k"] += 1
-            return commands if k < held else np.zeros((len(batch), 4))
+            if k < held:
+                return commands
+            if k == held:  # the mode begins: hold where the vehicle is now
+                target[:] = batch[:, :4]
+            if mode == "POSHOLD":
+                return position_hold_command(batch, target, gains)
+            command = np.zeros((len(batch), 4))
+            if mode == "ALT_HOLD":
+                command[:, 2] = depth_hold_heave(batch, target[:, 2], gains)
+            return command
 
         going = ~(collided | docked)
-        result = simulate(current, dead_man, periods, params, cage=cage, record=True)
+        # the hold laws act every control period here (the stub: every physics step)
+        result = simulate(current, controller, periods, params, cage=cage, record=True)
         rows = np.arange(len(current))
         contact_step = np.clip(result.collision_step, 0, periods)
         contact_speed = np.linalg.norm(result.states[rows, contact_step, 4:7], axis=1)
@@ -138,27 +146,21 @@ def main() -> int:
         f"{args.hold_s} s (dead-man timeout), then neutral for {args.coast_s} s.",
         "",
     ]
-    depth_hold = dataclasses.replace(params, net_buoyancy_n=0)
-    unverified_s = 0.3  # configs: the driver's node.unverified_hold_s (drivers/node.py)
-    for mode, phases in (
-        (
-            "neutral in MANUAL: no thrust, 2 N buoyant (what a dead perception gave before the "
-            "driver held depth on the shield's unverified neutral)",
-            [(params, args.coast_s)],
-        ),
-        (
-            "neutral in depth hold, idealised as net buoyancy 0 (a dead shield: the driver's "
-            "dead-man asks for ALT_HOLD)",
-            [(depth_hold, args.coast_s)],
-        ),
-        (
-            f"a dead perception, shipped: the shield's unverified neutral in MANUAL for "
-            f"{unverified_s} s, then the driver's depth hold (idealised as above)",
-            [(params, unverified_s), (depth_hold, args.coast_s - unverified_s)],
-        ),
-    ):
-        collided, docked, speed = dead_man_outcomes(states, commands, cage, args.hold_s, phases)
-        lines += [f"## {mode}", "", header, "|---|---|---|---|---|",
+    manual_s = 0.1 + 0.08  # the driver's node.unverified_hold_s, then its hold announcement
+    for title, phases in (
+        ("neutral in MANUAL: no thrust, 2 N buoyant (no hold mode at all)",
+         [("MANUAL", args.coast_s)]),
+        ("ALT_HOLD (depth hold at neutral sticks: the stub's law; the fallback when the "
+         "vehicle refuses POSHOLD, e.g. without a DVL)", [("ALT_HOLD", args.coast_s)]),
+        ("POSHOLD (position hold, with a DVL: the stub's law) - a dead shield or bus, shipped",
+         [("POSHOLD", args.coast_s)]),
+        (f"a dead perception, shipped: the shield's unverified neutral in MANUAL for "
+         f"{manual_s} s, then POSHOLD", [("MANUAL", manual_s), ("POSHOLD", args.coast_s)]),
+    ):  # fmt: skip
+        collided, docked, speed = dead_man_outcomes(
+            states, commands, params, cage, args.hold_s, phases
+        )
+        lines += [f"## {title}", "", header, "|---|---|---|---|---|",
                   *_table(states, collided, docked, speed, cage), ""]  # fmt: skip
     args.output.write_text("\n".join(lines))
     print("\n".join(lines))

@@ -13,10 +13,11 @@ Optional [node] table of the config file:
     mode = "MANUAL"          # set once the vehicle is first heard ("" = leave it)
     arm_on_start = false     # arm once the vehicle is first heard (retried every 2 s until
                              # acknowledged; never re-armed automatically after a disarm)
-    deadman_mode = "ALT_HOLD"  # asked for when approved commands stop (the dead-man fires),
+    deadman_mode = "POSHOLD"   # asked for when approved commands stop (the dead-man fires),
                              # the mode left asked back when they resume ("" = never;
                              # drivers/deadman_hold.py)
-    unverified_hold_s = 0.3  # the same hold after this long of nothing but the shield's
+    deadman_fallback_mode = "ALT_HOLD"  # instead, once the vehicle refuses deadman_mode
+    unverified_hold_s = 0.1  # the same hold after this long of nothing but the shield's
                              # unverified neutral (perception dead, nothing proven)
 """
 
@@ -105,7 +106,12 @@ def _start_vehicle(driver: Any, mode: str, arm: bool) -> bool:
 
 
 def _request_mode(
-    driver: Any, hold: DeadmanHold, name: str, holding: threading.Event, announce_s: float
+    driver: Any,
+    hold: DeadmanHold,
+    name: str,
+    holding: threading.Event,
+    announce_s: float,
+    acknowledged: dict[str, Any],
 ) -> None:
     """Ask for a mode (a dead-man hold or its release), off the node's loop: set_mode waits
     for the COMMAND_ACK.
@@ -121,6 +127,8 @@ def _request_mode(
             holding.set()
             time.sleep(announce_s)
         driver.set_mode(name)
+        # ArduSub acknowledges once it is in the mode; its HEARTBEAT says so up to 1 s later
+        acknowledged.update(mode=name, at=time.monotonic())
         _LOG.warning("dead-man: vehicle mode %s", name)
         if not entering:
             driver.gate.require_fresh_after(time.monotonic())
@@ -147,11 +155,16 @@ def main(config: NodeConfig) -> int:
         if mode:
             mode_number(mode)
         try:
-            hold = DeadmanHold(node_table.get("deadman_mode", "ALT_HOLD"))
+            hold = DeadmanHold(
+                node_table.get("deadman_mode", "POSHOLD"),
+                node_table.get("deadman_fallback_mode", "ALT_HOLD"),
+            )
         except ValueError as err:
-            raise ValueError(f"key 'node.deadman_mode': {err}") from err
+            raise ValueError(
+                f"key 'node.deadman_mode' or 'node.deadman_fallback_mode': {err}"
+            ) from err
         try:
-            unverified = UnverifiedNeutralWatch(float(node_table.get("unverified_hold_s", 0.3)))
+            unverified = UnverifiedNeutralWatch(float(node_table.get("unverified_hold_s", 0.1)))
         except ValueError as err:
             raise ValueError(f"key 'node.unverified_hold_s': {err}") from err
         arm_on_start = node_table.get("arm_on_start", False)
@@ -182,6 +195,7 @@ def main(config: NodeConfig) -> int:
         next_start_try = 0.0
         unproven_seen, unproven_warn_until = 0, 0.0
         holding = threading.Event()  # Telemetry.holding (see _request_mode)
+        acknowledged: dict[str, Any] = {}  # the last mode set: {"mode", "at"}
         while node.sleep(period):
             node.tick()
             if start_pending and driver.link_up and time.monotonic() >= next_start_try:
@@ -193,16 +207,21 @@ def main(config: NodeConfig) -> int:
                 neutral = stats.get("last_neutral_reason") if stats.get("deadman_neutral") else None
                 neutral = neutral or unverified.reason(time.monotonic())
                 wanted = hold.update(heartbeat.armed, heartbeat.mode, neutral)
+                if wanted is None and hold.left_mode is None:
+                    holding.clear()  # not holding (an operator's mode is the guard's concern)
                 if wanted is not None:
                     mode_request = threading.Thread(
                         target=_request_mode,
-                        args=(driver, hold, wanted, holding, 2.0 * period),
+                        args=(driver, hold, wanted, holding, 2.0 * period, acknowledged),
                         daemon=True,
                     )
                     mode_request.start()
             now = time.monotonic()
             message = telemetry_message(snapshot, stats, now, telemetry.next_seq())
-            telemetry.put(dataclasses.replace(message, holding=holding.is_set()))
+            message = dataclasses.replace(message, holding=holding.is_set())
+            if heartbeat is not None and acknowledged and heartbeat.stamp < acknowledged["at"]:
+                message = dataclasses.replace(message, mode=acknowledged["mode"])
+            telemetry.put(message)
             for name in ("manual_control_sent", "manual_control_neutral", "link_losses",
                          "scheduled_sends", "schedule_max_late_s",
                          "schedule_late_sends", "schedule_unproven_sends"):  # fmt: skip

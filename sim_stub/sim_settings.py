@@ -34,6 +34,11 @@ class SimSettings:
     depth_hold_kp: float = 2.0
     depth_hold_kd: float = 1.0
     depth_hold_deadband: float = 0.05
+    poshold_kp: float = 1.5
+    poshold_kd: float = 2.0
+    poshold_yaw_kp: float = 1.0
+    poshold_yaw_kd: float = 0.5
+    poshold_max_command: float = 0.5
     cage_origin_depth_m: float = 3.0
     surface_pressure_pa: float = 101325.0
     fluid_density_kg_m3: float = 1000.0
@@ -46,6 +51,21 @@ class SimSettings:
     noise_yaw_rate_rad_s: float = 0.0
     noise_velocity_m_s: float = 0.0
     telemetry_default_hz: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def hold_gains(self):  # noqa: ANN201 - sim_stub.holds.HoldGains
+        """The hold controllers' gains (sim_stub/holds.py)."""
+        from sim_stub.holds import HoldGains
+
+        return HoldGains(
+            depth_kp=self.depth_hold_kp,
+            depth_kd=self.depth_hold_kd,
+            position_kp=self.poshold_kp,
+            position_kd=self.poshold_kd,
+            yaw_kp=self.poshold_yaw_kp,
+            yaw_kd=self.poshold_yaw_kd,
+            max_command=self.poshold_max_command,
+        )
 
     def with_overrides(self, **changes: object) -> SimSettings:
         """A copy with some settings replaced (None values are ignored)."""
@@ -105,6 +125,11 @@ def load_sim_settings(path: str | Path | None = None) -> SimSettings:
         depth_hold_kp=cfg.number("ardusub.depth_hold_kp", lo=0.0, hi=100.0),
         depth_hold_kd=cfg.number("ardusub.depth_hold_kd", lo=0.0, hi=100.0),
         depth_hold_deadband=cfg.number("ardusub.depth_hold_deadband", lo=0.0, hi=0.5),
+        poshold_kp=optional_number("ardusub.poshold_kp", 0.0, 100.0, 1.5),
+        poshold_kd=optional_number("ardusub.poshold_kd", 0.0, 100.0, 2.0),
+        poshold_yaw_kp=optional_number("ardusub.poshold_yaw_kp", 0.0, 100.0, 1.0),
+        poshold_yaw_kd=optional_number("ardusub.poshold_yaw_kd", 0.0, 100.0, 0.5),
+        poshold_max_command=optional_number("ardusub.poshold_max_command", 0.01, 1.0, 0.5),
         cage_origin_depth_m=cfg.number("world.cage_origin_depth_m", lo=0.0, hi=300.0),
         surface_pressure_pa=cfg.number("world.surface_pressure_pa", lo=50_000.0, hi=150_000.0),
         fluid_density_kg_m3=cfg.number("world.fluid_density_kg_m3", lo=900.0, hi=1100.0),

@@ -18,8 +18,9 @@ ArduSub behaviours reproduced (ArduSub/failsafe.cpp, joystick.cpp):
   STATUSTEXT "MYGCS: 255, heartbeat lost", disarm;
 - modes: MANUAL / STABILIZE / ACRO pass the pilot's command through (roll and pitch are held
   by the 4-DOF model anyway); ALT_HOLD / POSHOLD / SURFTRAK hold depth while the pilot's heave
-  is in the dead band; SURFACE ascends; GUIDED / AUTO / CIRCLE hold neutral (no position
-  controller in the stub). Disarmed: neutral.
+  is in the dead band; POSHOLD also holds the horizontal position while surge and sway are in
+  it, and the heading while yaw is (a vehicle with a position source, e.g. a DVL; the laws are
+  sim_stub/holds.py); SURFACE ascends; GUIDED / AUTO / CIRCLE hold neutral. Disarmed: neutral.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ import numpy as np
 
 from drivers.telemetry import ARDUSUB_MODES, MODE_NUMBERS
 from sim_stub.ardusub_input import manual_control_to_rc, rc_to_command
+from sim_stub.holds import depth_hold_heave, position_hold_command
 from sim_stub.sim_settings import SimSettings
 
 __all__ = ["MAV_RESULT", "PlantModel", "SimCounters", "VehicleSim", "load_plant_model"]
@@ -131,7 +133,7 @@ class VehicleSim:
         self._failsafe = _Failsafes()
         self._last_pilot_input = 0.0  # ArduSub starts the clock at boot
         self._last_gcs_heartbeat: float | None = None
-        self._depth_target = self.state[2]
+        self._hold_target = list(self.state[:4])  # x, y, z, psi the hold modes keep
         self._last_contact = -math.inf
         self._pending_reset: tuple[list[float], str] | None = None
         if self.plant.collides(self.state):
@@ -170,7 +172,7 @@ class VehicleSim:
         if arm and not self.armed:
             self.armed = True
             self.counters.arm_events += 1
-            self._depth_target = self.state[2]
+            self._hold_target = list(self.state[:4])
             self._emit((_MAV_SEVERITY_INFO, "Arming motors"))
         elif not arm and self.armed:
             self._disarm("Disarming motors")
@@ -181,7 +183,7 @@ class VehicleSim:
         if custom_mode not in ARDUSUB_MODES or ARDUSUB_MODES[custom_mode] == "MOTOR_DETECT":
             return MAV_RESULT["FAILED"]
         self.mode = custom_mode
-        self._depth_target = self.state[2]
+        self._hold_target = list(self.state[:4])
         return MAV_RESULT["ACCEPTED"]
 
     def _disarm(self, text: str, severity: int = _MAV_SEVERITY_INFO) -> None:
@@ -213,7 +215,7 @@ class VehicleSim:
         self.collided = False
         self.docked = self.plant.docked(self.state)
         self._last_contact = -math.inf
-        self._depth_target = self.state[2]
+        self._hold_target = list(self.state[:4])
 
     # -- time ------------------------------------------------------------------------------
 
@@ -287,15 +289,25 @@ class VehicleSim:
             return self.pilot_command
         if name in _DEPTH_HOLD_MODES:
             s = self.settings
-            if abs(heave) > s.depth_hold_deadband:
-                self._depth_target = self.state[2]
-                return self.pilot_command
-            # heave = kp (z_target - z) - kd w, clamped to [-1, 1]
-            hold = (
-                s.depth_hold_kp * (self._depth_target - self.state[2])
-                - s.depth_hold_kd * (self.state[6])
-            )
-            return (surge, sway, max(-1.0, min(1.0, hold)), yaw)
+            deadband = s.depth_hold_deadband
+            gains = s.hold_gains
+            target = self._hold_target
+            state = np.asarray(self.state, dtype=float)
+            if abs(heave) > deadband:
+                target[2] = self.state[2]
+            else:
+                heave = float(depth_hold_heave(state, target[2], gains))
+            if name == "POSHOLD":
+                held = position_hold_command(state, np.asarray(target), gains)
+                if abs(surge) > deadband or abs(sway) > deadband:
+                    target[0], target[1] = self.state[0], self.state[1]
+                else:
+                    surge, sway = float(held[0]), float(held[1])
+                if abs(yaw) > deadband:
+                    target[3] = self.state[3]
+                else:
+                    yaw = float(held[3])
+            return (surge, sway, heave, yaw)
         if name == "SURFACE":
             return (0.0, 0.0, -1.0, 0.0)
         return _NEUTRAL

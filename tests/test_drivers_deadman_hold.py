@@ -187,11 +187,11 @@ def test_the_hold_is_announced_before_it_is_asked_for_and_ends_only_once_acknowl
     holding = threading.Event()
     driver, hold = _FakeDriver(holding), DeadmanHold("ALT_HOLD")
     assert hold.update(True, "MANUAL", STALE) == "ALT_HOLD"
-    _request_mode(driver, hold, "ALT_HOLD", holding, 0.001)
+    _request_mode(driver, hold, "ALT_HOLD", holding, 0.001, {})
     assert driver.requests == [("ALT_HOLD", True)] and holding.is_set()
     assert driver.gate.submit(0.5, 0.0, 0.0, 0.0, stamp=10.0, now=10.0) is None
     assert hold.update(True, "ALT_HOLD", None) == "MANUAL"
-    _request_mode(driver, hold, "MANUAL", holding, 0.001)
+    _request_mode(driver, hold, "MANUAL", holding, 0.001, {})
     assert driver.requests[-1] == ("MANUAL", True)  # still flagged while the request is out
     assert not holding.is_set()
     # commands decided before the way back was acknowledged are not forwarded
@@ -206,13 +206,37 @@ def test_a_refused_hold_clears_the_flag_and_a_refused_way_back_is_asked_again() 
     holding = threading.Event()
     driver, hold = _FakeDriver(holding, fail=True), DeadmanHold("ALT_HOLD")
     assert hold.update(True, "MANUAL", STALE) == "ALT_HOLD"
-    _request_mode(driver, hold, "ALT_HOLD", holding, 0.0)
+    _request_mode(driver, hold, "ALT_HOLD", holding, 0.0, {})
     assert not holding.is_set()  # not held: the heartbeat's mode says if it was all the same
     assert hold.update(True, "MANUAL", STALE) == "ALT_HOLD"  # tried again
     driver.fail = False
-    _request_mode(driver, hold, "ALT_HOLD", holding, 0.0)
+    _request_mode(driver, hold, "ALT_HOLD", holding, 0.0, {})
     assert hold.update(True, "ALT_HOLD", None) == "MANUAL"
     driver.fail = True
-    _request_mode(driver, hold, "MANUAL", holding, 0.0)
+    _request_mode(driver, hold, "MANUAL", holding, 0.0, {})
     assert holding.is_set()  # the way back failed: still holding ...
     assert hold.update(True, "ALT_HOLD", None) == "MANUAL"  # ... and asked again
+
+
+def test_a_refused_position_hold_falls_back_to_depth_hold() -> None:
+    import threading
+
+    from drivers.node import _request_mode
+
+    holding = threading.Event()
+    driver, hold = _FakeDriver(holding, fail=True), DeadmanHold("POSHOLD", "ALT_HOLD")
+    assert hold.update(True, "MANUAL", STALE) == "POSHOLD"
+    _request_mode(driver, hold, "POSHOLD", holding, 0.0, {})  # no position source: refused
+    assert hold.update(True, "MANUAL", STALE) == "ALT_HOLD"
+    driver.fail = False
+    _request_mode(driver, hold, "ALT_HOLD", holding, 0.0, {})
+    assert driver.requests[-1] == ("ALT_HOLD", True) and holding.is_set()
+    assert hold.update(True, "ALT_HOLD", None) == "MANUAL"
+
+
+def test_the_way_back_is_asked_for_even_before_the_heartbeat_shows_the_hold() -> None:
+    # ArduSub's HEARTBEAT comes at 1 Hz: a hold may have begun while it still says MANUAL.
+    hold = DeadmanHold("POSHOLD", "ALT_HOLD")
+    assert hold.update(True, "MANUAL", STALE) == "POSHOLD"
+    assert hold.update(True, "MANUAL", None) == "MANUAL"  # not forgotten: asked back
+    assert hold.left_mode is None

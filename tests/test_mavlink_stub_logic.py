@@ -131,3 +131,23 @@ def test_sim_config_loads_and_rejects_bad_values(tmp_path):
     bad.write_text(text.replace("speedup = 1.0", "speedup = 500.0"))
     with pytest.raises(ConfigError, match=r"sim.toml: key 'sim.speedup'.*allowed range"):
         load_sim_settings(bad)
+
+
+def test_position_hold_brakes_a_moving_vehicle_and_keeps_where_it_was_told_to_stop():
+    moving = (-3.0, 0.1, 0.0, 0.2, 0.6, 0.1, 0.0, 0.1)  # 0.6 m/s forward, drifting and turning
+    hold, depth_only = make_sim(initial_state=moving), make_sim(initial_state=moving)
+    for sim in (hold, depth_only):
+        sim.arm(True)
+        run_for(sim, 0.01, pilot=(0, 0, 500, 0))  # one step in MANUAL
+    assert hold.set_mode(16) == 0 and hold.mode_name == "POSHOLD"
+    assert depth_only.set_mode(2) == 0
+    start = list(hold.state)
+    run_for(hold, 6.0, pilot=(0, 0, 500, 0))
+    run_for(depth_only, 6.0, pilot=(0, 0, 500, 0))
+    moved = ((hold.state[0] - start[0]) ** 2 + (hold.state[1] - start[1]) ** 2) ** 0.5
+    coasted = depth_only.state[0] - start[0]
+    assert moved < 0.15 and coasted > 2 * moved  # braked, where depth hold coasts on
+    assert abs(hold.state[4]) < 0.02 and abs(hold.state[7]) < 0.02  # and at rest
+    assert abs(hold.state[3] - start[3]) < 0.1  # heading kept
+    run_for(hold, 2.0, pilot=(800, 500, 500, 500))  # the pilot's surge moves the target on
+    assert hold.state[0] > start[0] + 0.3

@@ -69,3 +69,21 @@ def test_the_shield_sends_a_neutral_that_asks_the_driver_back_not_one_that_holds
     # the same inputs without the problem are decided normally (verified or vetoed)
     after = shield.decide(DecisionInput(estimate, proposal, now + 0.1))
     assert after.verdict != "fail_closed"
+
+
+def test_with_no_usable_proposal_the_shield_keeps_the_hold() -> None:
+    from shield.reach.network import random_network
+    from shield.runtime.decision import DecisionInput, Shield
+    from shield.runtime.settings import load_shield_settings
+
+    shield = Shield(
+        load_shield_settings(), network=random_network(3, (8, 16, 4), ("relu", "tanh"), gain=0.3)
+    )
+    now = time.monotonic()
+    estimate = StateEstimate.around(
+        [-2.0, 0.0, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0], np.full(8, 0.01), stamp=now, seq=1
+    )
+    stale = Command.from_values(np.zeros(4), stamp=now - 1.0, seq=2, source="policy")
+    decision = shield.decide(DecisionInput(estimate, stale, now, vehicle_problem="vehicle held"))
+    assert decision.verdict == "fail_closed" and "proposal stale" in decision.reason
+    assert decision.sent.source == UNVERIFIED_NEUTRAL_SOURCE  # the driver's hold trigger

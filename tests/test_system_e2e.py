@@ -137,14 +137,15 @@ def test_killing_a_node_of_the_shielded_system_gives_neutral_and_no_collision(
         target=lambda: done.setdefault("result", runner.fly("kill", START, 10.0)), daemon=True
     )
     flight.start()
-    # Killed as soon as thrust is being sent, while the vehicle is still slow. Killed later
-    # (0.5 s, 1.5 s, 3 s into this mission), neutral thrust is NOT safe: the vehicle coasts
-    # on at up to ~0.8 m/s and, positively buoyant, floats into the cage's frame or roof.
-    # The dead-man's neutral is not a verified plan (issue 7 note).
+    # Killed mid-approach, 1.5 s after the first thrust, with the vehicle under way. Neutral
+    # in MANUAL would NOT be safe from here (it coasts on and, positively buoyant, floats into
+    # the cage's frame or roof: benchmarks/results/deadman.md); the driver's dead-man (or its
+    # watch on the shield's unverified neutral) asks ArduSub for POSHOLD, which brakes.
     deadline = time.monotonic() + 20.0
     while time.monotonic() < deadline and not watch.nonneutral_seen:
         time.sleep(0.02)
     assert watch.nonneutral_seen, "the shield never sent thrust"
+    time.sleep(1.5)
     killed_at = time.monotonic()
     os.killpg(_process_of(supervisor, victim).pid, signal.SIGKILL)
     flight.join(timeout=20)

@@ -276,17 +276,18 @@ class Shield(PlanBook):
                 "neutral_unverified",
                 _UNVERIFIED,
             )
-        if inp.vehicle_problem is not None:  # the schedule's commands may not have acted
-            return self._finish(
-                inp,
-                started,
-                "fail_closed",
-                f"{inp.vehicle_problem}: neutral",
-                NEUTRAL,
-                RESUME_SOURCE,
-                _UNVERIFIED,
-            )
         proposal_problem = self.proposal_problem(inp)
+        if inp.vehicle_problem is not None:  # the schedule's commands may not have acted
+            if proposal_problem is not None:  # nothing to resume for: the hold may stay
+                reason, fallback = (
+                    f"{proposal_problem}; {inp.vehicle_problem}",
+                    "neutral_unverified",
+                )
+            else:  # ask for the vehicle back (not the driver's hold trigger), verify after
+                reason, fallback = inp.vehicle_problem, RESUME_SOURCE
+            return self._finish(
+                inp, started, "fail_closed", f"{reason}: neutral", NEUTRAL, fallback, _UNVERIFIED
+            )
         if proposal_problem is None and self.passthrough:
             proposal = np.asarray(inp.proposal.as_tuple(), dtype=float)  # type: ignore[union-attr]
             return self._finish(
