@@ -3,7 +3,9 @@
 Each period (DESIGN.md, issue 7):
 1. Inputs are checked: an estimate that is missing, invalid or older than the limit, or a
    missing or stale proposal, fails closed to neutral thrust (nothing to verify, or no
-   controller to follow a fallback with).
+   controller to follow a fallback with); so does an estimate taken while the vehicle was
+   held or not obeying commands (vehicle_mode.py), with a neutral that asks the driver to
+   end its hold.
 2. Actuation latency. With actuation_latency_s = L > 0 (scheduled actuation,
    actuation.py; the plan bookkeeping in plan_book.py) every verified command is sent with
    apply_at = now + L, the driver applies it exactly then, and the candidates are verified
