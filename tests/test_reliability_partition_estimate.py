@@ -25,17 +25,8 @@ from shield.reliability.profile import OperationalProfile, ProfileSettings, fit_
 from shield.reliability.reference import ThresholdSystem, true_pfd
 from shield.reliability.report import summary
 
-SERIAL = ExecutorSettings(kind="serial", progress=False)
-RADIUS = (0.06, 0.06, 0.0, 0.05, 0, 0, 0, 0)
-
-
-def _missions(n: int, seed: int = 0) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    x = np.zeros((n, 8))
-    x[:, 0] = rng.uniform(-0.5, 0.5, n)
-    x[:, 1] = rng.uniform(-0.3, 0.3, n)
-    x[:, 3] = rng.uniform(-0.2, 0.2, n)
-    return x
+# the same threshold system and missions as the verified Monte Carlo tests
+from tests.test_reliability_verified_mc import RADIUS, SERIAL, _missions
 
 
 @st.composite
