@@ -38,6 +38,7 @@ __all__ = [
     "SimTruth",
     "StateEstimate",
     "Telemetry",
+    "PASS_THROUGH_MODES",
     "UNVERIFIED_NEUTRAL_SOURCE",
 ]
 
@@ -54,6 +55,9 @@ MISSION_OUTCOMES = ("docked", "collision", "timeout")
 # Command.source of the shield's fail-closed output: neutral that no proof covers (no valid
 # estimate, or no candidate verified); the driver holds depth when it lasts.
 UNVERIFIED_NEUTRAL_SOURCE = "fallback:neutral_unverified"
+# Autopilot modes in which the pilot input (MANUAL_CONTROL) is the thrust the shield's model
+# assumes; in the others (depth / position hold) ArduSub's own controllers override some of it.
+PASS_THROUGH_MODES = frozenset({"MANUAL", "STABILIZE", "ACRO"})
 
 
 # Field makers (a dataclasses.Field must not be shared between fields, hence functions).
@@ -284,6 +288,17 @@ class Telemetry:
 
     def __post_init__(self) -> None:
         check_message(self)
+
+    def override_reason(self) -> str | None:
+        """Why the pilot input may not be what acts as thrust (the driver's hold, a mode that
+        is not pass-through, a disarmed vehicle), or None when it is."""
+        if self.holding:
+            return "the driver holds the vehicle (dead-man)"
+        if self.mode not in PASS_THROUGH_MODES:
+            return f"vehicle in {self.mode}"
+        if not self.armed:
+            return "vehicle disarmed"
+        return None
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -23,10 +23,10 @@ estimate; or no candidate proven): it then sends unverified neutral, which the g
 fresh, so the dead-man never fires and the vehicle floats up in MANUAL. `UnverifiedNeutralWatch`
 turns a run of the shield's unverified neutral longer than `hold_after_s` (0.1 s: from the
 approach, every 0.1 s of coasting in MANUAL matters, benchmarks/results/deadman.md) into the
-same hold; the first verified
-command ends it. Perception models the applied command as unknown while the vehicle is in a
-mode that is not pass-through (perception/node.py), so its interval does not assume MANUAL
-thrust that ArduSub's hold controllers are overriding.
+same hold; the first other command ends it. Perception models the applied command as unknown
+while the vehicle is held or in a mode that is not pass-through (Telemetry.override_reason,
+perception/node.py), so its interval does not assume MANUAL thrust that ArduSub's hold
+controllers are overriding.
 
 The way back is covered: the driver reports `Telemetry.holding` from before it asks for a
 hold until the return is acknowledged, then forwards only commands decided after that; the

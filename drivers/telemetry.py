@@ -14,6 +14,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from bus.messages import PASS_THROUGH_MODES  # the modes in which pilot input is the thrust
+
 __all__ = [
     "ARDUSUB_MODES",
     "MODE_NUMBERS",
@@ -48,9 +50,6 @@ ARDUSUB_MODES: dict[int, str] = {
     21: "SURFTRAK",
 }
 MODE_NUMBERS: dict[str, int] = {name: number for number, name in ARDUSUB_MODES.items()}
-# Modes in which the pilot input (MANUAL_CONTROL) is the thrust the shield's model assumes;
-# in the others (depth / position hold) ArduSub's own controllers override some of it.
-PASS_THROUGH_MODES = frozenset({"MANUAL", "STABILIZE", "ACRO"})
 
 _MAV_MODE_FLAG_SAFETY_ARMED = 128
 _STANDARD_GRAVITY = 9.80665

@@ -23,7 +23,6 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from drivers.telemetry import PASS_THROUGH_MODES
 from perception.config import CONFIG_DIR, load_camera, load_marker, load_perception
 from perception.interval import Estimate
 
@@ -109,9 +108,7 @@ def model_command(
     hold: ArduSub's depth controller, not the command, sets the heave thrust then; the driver
     reports `holding` before it asks for the hold), or is disarmed (no thrust whatever the
     command)."""
-    if telemetry is not None and (
-        telemetry.holding or telemetry.mode not in PASS_THROUGH_MODES or not telemetry.armed
-    ):
+    if telemetry is not None and telemetry.override_reason() is not None:
         return None
     return applied.at(now)
 

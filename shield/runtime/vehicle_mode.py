@@ -25,15 +25,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:
-    from bus.messages import Telemetry
+from bus.messages import PASS_THROUGH_MODES, Telemetry
 
 __all__ = ["PASS_THROUGH_MODES", "RESUME_SOURCE", "VehicleModeGuard"]
 
-# The same set as drivers.telemetry.PASS_THROUGH_MODES (a test checks they agree).
-PASS_THROUGH_MODES = frozenset({"MANUAL", "STABILIZE", "ACRO"})
 # The shield's fallback name (Command.source "fallback:neutral_resume") while it waits.
 RESUME_SOURCE = "neutral_resume"
 
@@ -52,14 +48,10 @@ class VehicleModeGuard:
 
     def observe(self, telemetry: Telemetry) -> None:
         """One driver Telemetry (repeats are harmless)."""
-        reason = ""
-        if telemetry.holding:
-            reason = "the driver holds the vehicle (dead-man)"
-        elif telemetry.mode not in PASS_THROUGH_MODES:
-            reason = f"vehicle in {telemetry.mode}"
-        elif not telemetry.armed:
-            reason = "vehicle disarmed"
-        if reason and (self.last_hold_stamp is None or telemetry.stamp >= self.last_hold_stamp):
+        reason = telemetry.override_reason()
+        if reason is not None and (
+            self.last_hold_stamp is None or telemetry.stamp >= self.last_hold_stamp
+        ):
             self.last_hold_stamp, self.last_reason = telemetry.stamp, reason
 
     def problem(self, estimate_stamp: float) -> str | None:
