@@ -33,7 +33,7 @@ import numpy as np
 
 from drivers.telemetry import ARDUSUB_MODES, MODE_NUMBERS
 from sim_stub.ardusub_input import manual_control_to_rc, rc_to_command
-from sim_stub.holds import depth_hold_heave, position_hold_command
+from sim_stub.holds import position_hold_command
 from sim_stub.sim_settings import SimSettings
 
 __all__ = ["MAV_RESULT", "PlantModel", "SimCounters", "VehicleSim", "load_plant_model"]
@@ -134,6 +134,7 @@ class VehicleSim:
         self._last_pilot_input = 0.0  # ArduSub starts the clock at boot
         self._last_gcs_heartbeat: float | None = None
         self._hold_target = list(self.state[:4])  # x, y, z, psi the hold modes keep
+        self._hold_gains = s.hold_gains  # built once: _mode_command runs every physics step
         self._last_contact = -math.inf
         self._pending_reset: tuple[list[float], str] | None = None
         if self.plant.collides(self.state):
@@ -290,15 +291,16 @@ class VehicleSim:
         if name in _DEPTH_HOLD_MODES:
             s = self.settings
             deadband = s.depth_hold_deadband
-            gains = s.hold_gains
             target = self._hold_target
-            state = np.asarray(self.state, dtype=float)
+            # what the holds command at neutral sticks (its heave is the depth hold's)
+            held = position_hold_command(
+                np.asarray(self.state, dtype=float), np.asarray(target), self._hold_gains
+            )
             if abs(heave) > deadband:
                 target[2] = self.state[2]
             else:
-                heave = float(depth_hold_heave(state, target[2], gains))
+                heave = float(held[2])
             if name == "POSHOLD":
-                held = position_hold_command(state, np.asarray(target), gains)
                 if abs(surge) > deadband or abs(sway) > deadband:
                     target[0], target[1] = self.state[0], self.state[1]
                 else:
