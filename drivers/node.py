@@ -23,7 +23,6 @@ Optional [node] table of the config file:
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import threading
@@ -49,10 +48,22 @@ _LATE_WARN_S = 5.0
 
 
 def telemetry_message(
-    snapshot: TelemetrySnapshot, stats: dict[str, Any], now: float, seq: int
+    snapshot: TelemetrySnapshot,
+    stats: dict[str, Any],
+    now: float,
+    seq: int,
+    holding: bool = False,
+    acknowledged: dict[str, Any] | None = None,
 ) -> Telemetry:
-    """The bus Telemetry for the driver's current view (pure: tests call it directly)."""
+    """The bus Telemetry for the driver's current view (pure: tests call it directly).
+
+    holding: Telemetry.holding (see _request_mode). acknowledged: the last mode set, {"mode",
+    "at"}: ArduSub acknowledges once it is in the mode, its HEARTBEAT says so up to 1 s later,
+    so until a newer heartbeat that mode is the one reported."""
     heartbeat, attitude, position = snapshot.heartbeat, snapshot.attitude, snapshot.local_position
+    mode = heartbeat.mode if heartbeat is not None else "UNKNOWN"
+    if heartbeat is not None and acknowledged and heartbeat.stamp < acknowledged["at"]:
+        mode = acknowledged["mode"]
     pose = None
     if position is not None and attitude is not None:
         pose = (position.x, position.y, position.z, attitude.yaw)
@@ -73,7 +84,8 @@ def telemetry_message(
         seq=seq,
         connected=bool(stats.get("link_up", False)),
         armed=bool(heartbeat.armed) if heartbeat is not None else False,
-        mode=heartbeat.mode if heartbeat is not None else "UNKNOWN",
+        mode=mode,
+        holding=holding,
         roll=attitude.roll if attitude is not None else None,
         pitch=attitude.pitch if attitude is not None else None,
         yaw=attitude.yaw if attitude is not None else None,
@@ -127,8 +139,7 @@ def _request_mode(
             holding.set()
             time.sleep(announce_s)
         driver.set_mode(name)
-        # ArduSub acknowledges once it is in the mode; its HEARTBEAT says so up to 1 s later
-        acknowledged.update(mode=name, at=time.monotonic())
+        acknowledged.update(mode=name, at=time.monotonic())  # see telemetry_message
         _LOG.warning("dead-man: vehicle mode %s", name)
         if not entering:
             driver.gate.require_fresh_after(time.monotonic())
@@ -165,7 +176,7 @@ def main(config: NodeConfig) -> int:
             ) from err
         try:
             unverified = UnverifiedNeutralWatch(float(node_table.get("unverified_hold_s", 0.1)))
-        except ValueError as err:
+        except (TypeError, ValueError) as err:
             raise ValueError(f"key 'node.unverified_hold_s': {err}") from err
         arm_on_start = node_table.get("arm_on_start", False)
         if not isinstance(arm_on_start, bool):
@@ -217,11 +228,11 @@ def main(config: NodeConfig) -> int:
                     )
                     mode_request.start()
             now = time.monotonic()
-            message = telemetry_message(snapshot, stats, now, telemetry.next_seq())
-            message = dataclasses.replace(message, holding=holding.is_set())
-            if heartbeat is not None and acknowledged and heartbeat.stamp < acknowledged["at"]:
-                message = dataclasses.replace(message, mode=acknowledged["mode"])
-            telemetry.put(message)
+            telemetry.put(
+                telemetry_message(
+                    snapshot, stats, now, telemetry.next_seq(), holding.is_set(), acknowledged
+                )
+            )
             for name in ("manual_control_sent", "manual_control_neutral", "link_losses",
                          "scheduled_sends", "schedule_max_late_s",
                          "schedule_late_sends", "schedule_unproven_sends"):  # fmt: skip

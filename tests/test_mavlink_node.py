@@ -38,6 +38,12 @@ def test_telemetry_message_from_driver_view():
     assert message.heartbeat_age_s == pytest.approx(0.5) and not message.deadman
     empty = telemetry_message(TelemetrySnapshot(), {}, now=1.0, seq=0)
     assert not empty.connected and empty.pose is None and empty.deadman
+    # a mode acknowledged after the last heartbeat is the one reported, until a newer one
+    held = telemetry_message(snapshot, stats, 10.0, 4, True, {"mode": "POSHOLD", "at": 9.7})
+    assert held.mode == "POSHOLD" and held.holding
+    assert held.override_reason() == "the driver holds the vehicle (dead-man)"
+    older = telemetry_message(snapshot, stats, 10.0, 5, False, {"mode": "POSHOLD", "at": 9.4})
+    assert older.mode == "MANUAL" and older.override_reason() is None
 
 
 def _write(path: Path, text: str) -> Path:
