@@ -103,6 +103,12 @@ class ConfigReader:
             raise self.error(key, f"{value} is out of range; allowed [{lo}, {hi}]")
         return value
 
+    def flag(self, key: str) -> bool:
+        value = self.raw(key)
+        if not isinstance(value, bool):
+            raise self.error(key, f"must be true or false, got {value!r}")
+        return value
+
     def choice(self, key: str, allowed: tuple[str, ...]) -> str:
         value = self.raw(key)
         if value not in allowed:

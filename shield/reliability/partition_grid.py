@@ -10,7 +10,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from scipy.special import ndtr, ndtri
@@ -92,17 +91,10 @@ def load_partition_settings(
         subcells=cfg.integer("partitions.subcells", lo=0, hi=10_000_000),
         min_subcells=cfg.integer("partitions.min_subcells", lo=0, hi=100_000),
         min_mass=cfg.number("partitions.min_mass", lo=0.0, hi=1.0),
-        verify_whole=_boolean(cfg, "partitions.verify_whole"),
+        verify_whole=cfg.flag("partitions.verify_whole"),
         seed=cfg.integer("partitions.seed", lo=0, hi=2**32 - 1),
         verdict_bootstrap=cfg.choice("partitions.verdict_bootstrap", VERDICT_BOOTSTRAPS),
     )
-
-
-def _boolean(cfg: Any, key: str) -> bool:
-    value = cfg.raw(key)
-    if not isinstance(value, bool):
-        raise cfg.error(key, f"must be true or false, got {value!r}")
-    return value
 
 
 @dataclass(frozen=True)

@@ -98,18 +98,11 @@ def _split_dims(cfg: ConfigReader) -> tuple[int, ...]:
     return tuple(raw)
 
 
-def _flag(cfg: ConfigReader, key: str) -> bool:
-    value = cfg.raw(key)
-    if not isinstance(value, bool):
-        raise cfg.error(key, f"must be true or false, got {value!r}")
-    return value
-
-
 def _optional_flag(cfg: ConfigReader, table: str, key: str, default: bool) -> bool:
     section = cfg.raw(table)
     if not isinstance(section, dict) or key not in section:
         return default
-    return _flag(cfg, f"{table}.{key}")
+    return cfg.flag(f"{table}.{key}")
 
 
 def _fallback(cfg: ConfigReader, i: int, entry: object) -> FallbackCandidate:
@@ -189,7 +182,7 @@ def load_shield_settings(path: str | Path | None = None) -> ShieldSettings:
         split_dims=_split_dims(cfg),
         plan_steps=cfg.integer("verification.plan_steps", horizon, 400),
         engaged_steps=cfg.integer("verification.engaged_steps", 0, 10_000),
-        require_held_plan=_flag(cfg, "verification.require_held_plan"),
+        require_held_plan=cfg.flag("verification.require_held_plan"),
         hysteresis_steps=cfg.integer("verification.hysteresis_steps", 0, 400),
         correlated_start=_optional_flag(cfg, "timing", "correlated_start", True),
         observation_noise=cfg.numbers("verification.observation_noise", N_STATES, 0.0, 10.0),
